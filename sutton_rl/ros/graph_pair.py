@@ -30,6 +30,7 @@ from std_srvs.srv import Trigger
 
 from sutton_rl.core.records import ABORTED, DIVERGED, SUMMARY_FIELDS
 from sutton_rl.processes import Child
+from sutton_rl.ros.discovery import writer_ids
 from sutton_rl.ros.learner import LATCHED_QOS, LEASE_TOPIC, STEP_QOS, TRIAL_QOS
 from sutton_rl.ros.plant_host import HOST_NODE, HOST_PROG
 from sutton_rl.sweep.plan import Cell, RunOutcome
@@ -334,8 +335,7 @@ class Pair:
 
     def plant_publishers(self) -> set[bytes]:
         """GIDs of the publishers on ``<ns>/state`` (to tell a rebuilt plant from the old one)."""
-        infos = self.node.get_publishers_info_by_topic(join(self.namespace, "state"))
-        return {bytes(i.endpoint_gid) for i in infos}
+        return writer_ids(self.node, join(self.namespace, "state"))
 
     def process_exit(self) -> str | None:
         """Why a spawned process of this pair has ended, or None while all run."""

@@ -47,9 +47,10 @@ from rclpy.exceptions import ParameterException
 
 from sutton_rl.core.config import ConfigError
 from sutton_rl.experiment import resolve_config
+from sutton_rl.plant import TrialCore, check_run_fields
 from sutton_rl.ros.main import run_node
 from sutton_rl.ros.params import check_command_line, declare
-from sutton_rl.ros.plant import PlantNode, TrialCore, check_run_fields, spin_slice
+from sutton_rl.ros.plant import PlantNode, spin_slice
 
 PROG = "sutton-rl plant"
 #: The parameters that make ``sutton-rl plant`` serve a Gymnasium environment.
@@ -76,7 +77,7 @@ class GymPlantConfig:
     """The Gymnasium plant node's configuration (its ROS parameters), validated.
 
     ``n_actions`` is the environment's (read from its action space by the node); the run
-    and timing fields follow the rules of :func:`sutton_rl.ros.plant.check_run_fields`.
+    and timing fields follow the rules of :func:`sutton_rl.plant.check_run_fields`.
     """
 
     gymnasium_id: str

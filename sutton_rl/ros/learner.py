@@ -48,12 +48,7 @@ import time
 from enum import Enum
 
 import numpy as np
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension, String
@@ -61,7 +56,7 @@ from std_srvs.srv import Trigger
 
 from sutton_rl import contract
 from sutton_rl.contract import multiarray_data, parse_reset_answer, resend_after
-from sutton_rl.core.config import DELTA_Q_MODES, VALUE_CONVENTIONS, ConfigError
+from sutton_rl.core.config import ConfigError
 from sutton_rl.core.records import (
     DIVERGED,
     END_NAMES,
@@ -71,63 +66,28 @@ from sutton_rl.core.records import (
     weights_data,
     weights_layout,
 )
-from sutton_rl.experiment import resolve_config
 from sutton_rl.learner import (
-    OUT_OF_BOUNDS_MODES,
     PARAMETER_DOCS,
     Learner,
     LearnerConfig,
     MessageRejected,
     TrialRecord,
-    default_experiment,
     learner_config,
-    parameter_defaults,
     save_weights,
 )
+from sutton_rl.ros.discovery import SettleWait, writer_ids
+from sutton_rl.ros.learner_params import declare_parameters, help_text, parameter_values
 from sutton_rl.ros.main import FLUSH_TIMEOUT_S, TEARDOWN_TIMEOUT_S
-from sutton_rl.ros.params import check_command_line, declare
+from sutton_rl.ros.params import check_command_line
 from sutton_rl.ros.qos import LATCHED_QOS, STEP_QOS, TRIAL_QOS, profile
 
 PROG = "sutton-rl learner"
-_BIG = 2**62
-
-#: Ranges of the numeric parameters: (low, high) for the descriptor.  The config
-#: dataclasses check the finer rules (alpha > 0, plant_timeout > 0) with a clear message.
-_RANGES: dict[str, tuple[float, float]] = {
-    "alpha": (0.0, 100.0),
-    "lambda": (0.0, 1.0),
-    "gamma": (0.0, 1.0),
-    "epsilon": (0.0, 1.0),
-    "q0": (-1e9, 1e9),
-    "hash_size": (0, _BIG),
-    "seed": (0, _BIG),
-    "run": (0, _BIG),
-    "trials": (0, _BIG),
-    "max_steps": (0, _BIG),
-    "plant_timeout": (0.0, 3600.0),
-    "snapshot_every": (0, _BIG),
-    "reward_limit": (0.0, 1e300),
-}
-_NODE_OPTIONS = {
-    "autostart": (True, "start a run as soon as a plant answers (false: wait for start_run)"),
-    "exit_on_done": (False, "exit the process when the run is over"),
-    "lease_timeout": (0.0, "stop the run when nothing came on the lease topic for this many seconds (a sweep "
-                           "manager's heartbeat; 0: no lease)"),
-    "instance": ("", "read-only label a sweep manager gives a learner it starts, to tell it from another learner "
-                     "in the same namespace ('': none)"),
-    "replaced_writers": ("", "a sweep manager's, for one run: the state writers (endpoint ids in hex, comma-separated) "
-                             "of the plant it replaced before the run; the run's first reset waits until another "
-                             "state writer is seen ('': none; cleared after the run)"),
-}
 #: The learner's state and reward readers: the contract's profile with a queue sized to a
 #: flood (reader-side history: which publishers match is unchanged).
 READER_QOS = profile(contract.Qos(contract.STEP_QOS.reliability, contract.STEP_QOS.durability,
                                   contract.STEP_READER_DEPTH))
 #: The topic a sweep manager's heartbeat comes on (relative: the pair's namespace).
 LEASE_TOPIC = "lease"
-#: The wait for discovery to settle before a new plant's first reset ends after at most this
-#: many ``DISCOVERY_SETTLE_S``, however often ``state`` writers come and go meanwhile.
-MAX_SETTLES = 5
 #: A test hook, not a parameter: seconds the node sleeps before each step's decision (a learner
 #: slow on purpose, e.g. against a real-time plant: test/dds/test_realtime_pair.py). Unset or 0: none.
 STEP_DELAY_ENV = "SUTTON_RL_TEST_STEP_DELAY"
@@ -156,55 +116,12 @@ class Phase(Enum):
     RUNNING = "running"  # in a trial (or awaiting its start state)
 
 
-def _descriptor(name: str, value: object, description: str, read_only: bool = False) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=description, read_only=read_only)
-    if name in _RANGES:
-        low, high = _RANGES[name]
-        if isinstance(value, float):
-            d.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
-        else:
-            d.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=0)]
-    if name == "trace":
-        d.additional_constraints = "one of accumulate, replace, true_online"
-    if name == "out_of_bounds":
-        d.additional_constraints = "one of " + ", ".join(OUT_OF_BOUNDS_MODES)
-    if name in ("value", "delta_q"):
-        d.additional_constraints = "one of " + ", ".join(VALUE_CONVENTIONS if name == "value" else DELTA_Q_MODES)
-    return d
-
-
 class LearnerNode(Node):
     """ROS face of :class:`~sutton_rl.learner.Learner`; see the module docstring."""
 
     def __init__(self, *, context=None, node_name: str = "learner", namespace: str | None = None, **kw) -> None:
         super().__init__(node_name, context=context, namespace=namespace, **kw)
-        declare(
-            self,
-            "config_file",
-            "",
-            ParameterDescriptor(description="task YAML giving the defaults: a path, or a bare name such as "
-                                "mountain_car.yaml found in the installed share/sutton_rl/config", read_only=True),
-        )
-        declare(
-            self, "variant", "", ParameterDescriptor(description="variant of config_file (e.g. figure6)", read_only=True)
-        )
-        cfile = self.get_parameter("config_file").value
-        variant = self.get_parameter("variant").value
-        # A bare name or config/<name> is found in the installed share/sutton_rl/config too.
-        path = str(resolve_config(cfile)) if cfile else ""
-        defaults = parameter_defaults(default_experiment(path, variant))  # ConfigError: bad file
-        # declare(): a value its descriptor refuses (lambda:=2.0, seed:=-5, alpha:=nan) is one line, exit 2.
-        for name, doc in PARAMETER_DOCS.items():
-            value = defaults[name]
-            declare(self, name, value, _descriptor(name, value, doc))
-        for name, (value, doc) in _NODE_OPTIONS.items():
-            d = ParameterDescriptor(description=doc)
-            if name == "lease_timeout":
-                d.floating_point_range = [FloatingPointRange(from_value=0.0, to_value=3600.0, step=0.0)]
-            if name == "instance":
-                d.read_only = True
-            declare(self, name, value, d)
-        self.config: LearnerConfig = learner_config(self._values())  # start-up check: raises ConfigError
+        self.config: LearnerConfig = declare_parameters(self)  # start-up check: raises ConfigError
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         # Raw subscriptions: the two arrays are read straight from the CDR bytes (see
@@ -235,11 +152,7 @@ class LearnerNode(Node):
         self._early: dict[int, np.ndarray] = {}  # start states kept until the answer says which is ours
         self._expected: int | None = None  # the plant trial the next reset must answer (None: not known)
         self._retry_at = -math.inf  # a refused reset is made again from then on
-        #: When each ``state`` writer now on the graph was first seen (empty: no plant found).
-        self._writers: dict[bytes, float] = {}
-        self._settle_began: float | None = None  # the wait for discovery in progress began then
-        #: The replaced plant's writers (``replaced_writers``): not the plant to reset this run.
-        self._stale: frozenset[bytes] = frozenset()
+        self._settle = SettleWait()  # when a new plant's state writers may know this node's readers
         self._sent_at = -math.inf  # when the last action was published (or resent)
         self._lease_at = -math.inf  # when the manager's lease last came
         self._clean = True  # no trial of the run in progress was aborted (so far it follows its seed)
@@ -255,19 +168,13 @@ class LearnerNode(Node):
             self.start_run()
 
     # -- parameters -------------------------------------------------------------------
-    def _values(self, changes=()) -> dict:
-        values = {name: self.get_parameter(name).value for name in PARAMETER_DOCS}
-        for p in changes:
-            values[p.name] = p.value
-        return values
-
     def _on_set_parameters(self, params) -> SetParametersResult:
         if self.phase is not Phase.IDLE and any(p.name in PARAMETER_DOCS for p in params):
             return SetParametersResult(
                 successful=False, reason="parameters are fixed during a run: call stop_run first, or wait for its end"
             )
         try:
-            learner_config(self._values(params))
+            learner_config(parameter_values(self, params))
         except (ConfigError, ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
@@ -278,7 +185,7 @@ class LearnerNode(Node):
         if self.phase is not Phase.IDLE:
             return False, f"a run is in progress ({self.phase.value}); call stop_run first"
         try:
-            self.config = learner_config(self._values())
+            self.config = learner_config(parameter_values(self))
             self.learner = Learner(self.config)
         except (ConfigError, OSError, ValueError) as exc:
             self.get_logger().error(f"cannot start a run: {exc}")
@@ -288,9 +195,8 @@ class LearnerNode(Node):
         self._since = self._lease_at = time.monotonic()
         self._expected = None  # the first reset of a run may answer any trial
         self._retry_at = -math.inf
-        self._settle_began = None  # a wait cut short by a stopped run does not count for this one
-        replaced = contract.parse_writer_ids(str(self.get_parameter("replaced_writers").value))
-        self._stale = frozenset(self._writers) | replaced if replaced else frozenset()
+        # A wait cut short by a stopped run does not count for this one.
+        self._settle.new_run(contract.parse_writer_ids(str(self.get_parameter("replaced_writers").value)))
         self._clean = True
         c = self.config
         self.get_logger().info(
@@ -356,42 +262,21 @@ class LearnerNode(Node):
     def _settled(self, now: float) -> bool:
         """Every ``state`` writer on the graph was seen ``DISCOVERY_SETTLE_S`` ago (or the wait is over).
 
-        Seen from here is not seen from there: a new plant's writers may not know this node's
-        readers yet, and a start state sent into that gap is lost (and with it its trial).
-        Writers are told apart by id, so a restarted plant, or one rebuilt between runs, waits
-        again, while a plant that stayed is reset at once.  Best effort: this node's graph can
-        lag (a killed plant's writer stays listed until its lease ends).  A wait lasts at most
-        ``MAX_SETTLES`` settle times, however often writers come and go.
+        See :class:`sutton_rl.ros.discovery.SettleWait`; until then the watchdog looks again at
+        the time it says.
         """
-        ids = {bytes(i.endpoint_gid) for i in self.get_publishers_info_by_topic(self._state_sub.topic_name)}
-        self._writers = {w: self._writers.get(w, now) for w in ids}
-        began = self._settle_began if self._settle_began is not None else now
-        give_up = began + MAX_SETTLES * contract.DISCOVERY_SETTLE_S
-        # A plant its manager replaced is not there until this node's graph shows a writer
-        # the old plant did not have: the old one may still be listed here (our graph lags).
-        unseen = bool(self._stale) and ids <= self._stale
-        newest = max(self._writers.values(), default=began)
-        ready_at = give_up if unseen else min(newest + contract.DISCOVERY_SETTLE_S, give_up)
-        if now >= ready_at:
-            self._settle_began = None
-            self._stale = frozenset()
-            return True
-        if self._settle_began is None:
-            self._settle_began = now
-            self.get_logger().info(
-                "plant replaced: first reset once its new state writer is seen and discovery has settled"
-                if unseen else f"plant found: first reset in {ready_at - now:.1f} s, once discovery has settled "
-                               "(its writers may not know this node's readers yet)")
-        # While the new plant is unseen, look again at the watchdog's pace.
-        self._retry_at = now if unseen else ready_at
-        return False
+        ready, again, line = self._settle.check(writer_ids(self, self._state_sub.topic_name), now)
+        if line is not None:
+            self.get_logger().info(line)
+        if not ready:
+            self._retry_at = again
+        return ready
 
     def _request_reset(self) -> None:
         if not self._plant_found():
-            if self.phase is not Phase.WAIT_PLANT or self._writers:
+            if self.phase is not Phase.WAIT_PLANT or self._settle.writers:
                 self.get_logger().info("waiting for a plant (reset service, state/reward/action topics)")
-            self._writers.clear()
-            self._settle_began = None
+            self._settle.forget()
             self.phase = Phase.WAIT_PLANT
             return
         if not self._settled(time.monotonic()):
@@ -706,21 +591,6 @@ def _set_layout(msg: Float64MultiArray, layout) -> None:
     msg.layout.data_offset = layout.data_offset
 
 
-def _help() -> str:
-    lines = [
-        "usage: sutton-rl learner [--ros-args -p name:=value ... | --params-file FILE]",
-        "       ros2 run sutton_rl learner [--ros-args ...]",
-        "",
-        "Tile-coding Sarsa(lambda) learner node (topics: docs/TOPICS.md). Parameters:",
-        "  config_file      task YAML giving the defaults: an absolute path, a path from the working",
-        "                   directory, or a bare name (mountain_car.yaml) in the installed share/sutton_rl/config",
-        "  variant          variant of config_file (e.g. figure6)",
-    ]
-    lines += [f"  {name:<16} {doc}" for name, doc in PARAMETER_DOCS.items()]
-    lines += [f"  {name:<16} {doc} (default {str(v).lower()})" for name, (v, doc) in _NODE_OPTIONS.items()]
-    return "\n".join(lines)
-
-
 def finish(node: LearnerNode) -> None:
     """The learner's last words on a signal (step 2 of :func:`sutton_rl.ros.main.run_node`).
 
@@ -737,7 +607,7 @@ def finish(node: LearnerNode) -> None:
 def main(argv: list[str] | None = None) -> int:
     """``sutton-rl learner`` / ``ros2 run sutton_rl learner``: run until a signal (or the run's end)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    refused = check_command_line(PROG, argv, _help)
+    refused = check_command_line(PROG, argv, lambda: help_text(PROG))
     if refused is not None:
         return refused
     from rclpy.experimental import EventsExecutor

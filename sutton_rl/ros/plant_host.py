@@ -26,9 +26,10 @@ from rclpy.parameter import Parameter
 from rclpy.task import Future
 from std_msgs.msg import String
 
+from sutton_rl.plant import SEED_LIMIT, PlantNodeConfig
 from sutton_rl.ros.main import TEARDOWN_TIMEOUT_S, run_node
 from sutton_rl.ros.params import check_command_line, declare
-from sutton_rl.ros.plant import SEED_LIMIT, PlantNode, PlantNodeConfig
+from sutton_rl.ros.plant import PlantNode
 from sutton_rl.ros.qos import LATCHED_QOS
 from sutton_rl_env.registry import PLANTS
 

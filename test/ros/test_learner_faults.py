@@ -255,10 +255,10 @@ def test_the_first_reset_of_a_new_plant_waits_for_discovery_to_settle():
         # not the plant to reset; the parameter holds for this run only.
         learner.set_parameters(_params(replaced_writers=writer_ids_text(old_writers) + ",not-hex"))
         assert learner.start_run()[0] and learner.phase is Phase.WAIT_PLANT
-        assert learner._stale == old_writers
+        assert learner._settle.stale == old_writers
         spin_until(lambda: len(summaries) == 3 * trials and learner.phase is Phase.IDLE)
         assert second.reset_at[0] - t1 >= DISCOVERY_SETTLE_S
-        assert learner.get_parameter("replaced_writers").value == "" and not learner._stale
+        assert learner.get_parameter("replaced_writers").value == "" and not learner._settle.stale
         assert END_ABORTED not in [int(s[4]) for s in summaries]
     finally:
         executor.shutdown()
@@ -272,7 +272,7 @@ def test_the_settle_wait_follows_writer_ids_and_is_bounded():
     leaves does not restart it; writers coming and going without end hold it MAX_SETTLES waits."""
     from types import SimpleNamespace
 
-    from sutton_rl.ros.learner import MAX_SETTLES
+    from sutton_rl.ros.discovery import MAX_SETTLES
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -302,13 +302,13 @@ def test_the_settle_wait_follows_writer_ids_and_is_bounded():
         # replaced_writers (a manager rebuilt the plant): the old writer, still listed here, is
         # not the plant; the wait lasts until a new one is seen, then DISCOVERY_SETTLE_S.
         assert not settled(300.0, 7) and settled(300.0 + S, 7)
-        learner._stale = frozenset(learner._writers)  # what start_run does with replaced_writers
+        learner._settle.stale = frozenset(learner._settle.writers)  # what start_run does with replaced_writers
         assert not settled(310.0, 7) and learner._retry_at == 310.0  # looked at again at once
         assert not settled(310.0 + 2 * S, 7)
         assert not settled(310.0 + 2.5 * S, 7, 8)  # the new plant, beside the old one still listed
         assert not settled(310.0 + 3 * S, 8)
-        assert settled(310.0 + 3.5 * S, 8) and learner._stale == frozenset()
-        learner._stale = frozenset(learner._writers)
+        assert settled(310.0 + 3.5 * S, 8) and learner._settle.stale == frozenset()
+        learner._settle.stale = frozenset(learner._settle.writers)
         assert not settled(400.0, 8)  # a replaced plant never seen: MAX_SETTLES, then the reset
         assert not settled(400.0 + (MAX_SETTLES - 0.1) * S, 8)
         assert settled(400.0 + MAX_SETTLES * S, 8)
@@ -317,7 +317,7 @@ def test_the_settle_wait_follows_writer_ids_and_is_bounded():
         # long past, would let the first reset out at once).
         learner._plant_found = lambda: True
         graph.append({30})
-        learner._settle_began = time.monotonic() - 100.0
+        learner._settle.began = time.monotonic() - 100.0
         assert learner.start_run()[0] and learner.phase is Phase.WAIT_PLANT
         assert learner.stop_run()[0]
     finally:

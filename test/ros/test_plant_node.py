@@ -27,7 +27,7 @@ TASKS = ("mountain_car", "puddle_world", "acrobot")
 
 
 def test_config_defaults_and_zero_actions() -> None:
-    from sutton_rl.ros.plant import PlantNodeConfig
+    from sutton_rl.plant import PlantNodeConfig
 
     c = PlantNodeConfig()
     assert (c.task, c.seed, c.mode, c.rate_hz, c.action_timeout, c.max_steps) == (
@@ -54,7 +54,7 @@ def test_config_defaults_and_zero_actions() -> None:
     ],
 )
 def test_config_rejects_bad_values_naming_the_field(changes: dict, match: str) -> None:
-    from sutton_rl.ros.plant import PlantNodeConfig
+    from sutton_rl.plant import PlantNodeConfig
 
     with pytest.raises(ValueError, match=match):
         PlantNodeConfig(**changes)

@@ -209,14 +209,14 @@ def _declared_literals(tree: ast.Module) -> set[str]:
 
 def learner_parameters() -> set[str]:
     """What the learner node declares: its own literals, PARAMETER_DOCS and the node options."""
-    tree = _source("sutton_rl/ros/learner.py")
+    tree = _source("sutton_rl/ros/learner_params.py")
     names = set(PARAMETER_DOCS) | _declared_literals(tree)
     for node in ast.walk(tree):
         if isinstance(node, (ast.Assign, ast.AnnAssign)) and isinstance(node.value, ast.Dict):
             targets = node.targets if isinstance(node, ast.Assign) else [node.target]
-            if any(isinstance(t, ast.Name) and t.id == "_NODE_OPTIONS" for t in targets):
+            if any(isinstance(t, ast.Name) and t.id == "NODE_OPTIONS" for t in targets):
                 names |= {k.value for k in node.value.keys if isinstance(k, ast.Constant)}
-    assert {"config_file", "autostart"} <= names, "sutton_rl/ros/learner.py: parameter declarations not found"
+    assert {"config_file", "autostart"} <= names, "sutton_rl/ros/learner_params.py: parameter declarations not found"
     return names
 
 
@@ -228,11 +228,11 @@ def plant_parameters() -> set[str]:
     gym = ROOT / "sutton_rl" / "ros" / "gym_plant.py"
     if gym.exists():
         names |= _declared_literals(ast.parse(gym.read_text(encoding="utf-8")))
-    for node in ast.walk(tree):
+    for node in ast.walk(_source("sutton_rl/plant.py")):
         if isinstance(node, ast.ClassDef) and node.name == "PlantNodeConfig":
             fields = {s.target.id for s in node.body if isinstance(s, ast.AnnAssign) and isinstance(s.target, ast.Name)}
             return fields | names
-    raise AssertionError("sutton_rl/ros/plant.py: class PlantNodeConfig not found")
+    raise AssertionError("sutton_rl/plant.py: class PlantNodeConfig not found")
 
 
 def test_readme_lists_the_learner_parameters() -> None:

@@ -199,3 +199,14 @@ def test_the_gymnasium_layer_is_above_the_plants_and_holds_the_gymnasium_imports
     assert "sutton_rl_env.mountain_car" in below and "sutton_rl.core.kernel" in below
     for module in below:
         assert "sutton_rl_env.gym" not in {_project(n) for n, _ in imports(MODULES[module], module)}, module
+
+
+#: A module holds one idea: at most this many lines (the developers' brief).
+MAX_MODULE_LINES = 700
+
+
+@pytest.mark.parametrize("module", sorted(modules()))
+def test_a_module_is_at_most_700_lines(module: str) -> None:
+    path = modules()[module]
+    n = len(path.read_text(encoding="utf-8").splitlines())
+    assert n <= MAX_MODULE_LINES, f"{path.relative_to(ROOT)}: {n} lines (at most {MAX_MODULE_LINES}): split it at a seam"

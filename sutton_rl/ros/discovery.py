@@ -1,0 +1,78 @@
+"""What a node can tell of a plant from the ROS graph: its ``state`` writers, and when to trust them.
+
+DDS discovery is not symmetric: when this node sees a new plant's ``state`` writer, that
+writer may not yet know this node's reader, and a start state sent into that gap is lost
+(and with it its trial).  :class:`SettleWait` says when a plant's first reset may go out:
+:data:`sutton_rl.contract.DISCOVERY_SETTLE_S` after the newest writer present was first seen,
+at most :data:`MAX_SETTLES` settle times however often writers come and go.  Writers are
+told apart by id (:func:`writer_ids`), so a restarted plant, or one rebuilt between runs,
+waits again, while a plant that stayed is reset at once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+from sutton_rl import contract
+
+#: The wait for discovery to settle before a new plant's first reset ends after at most this
+#: many ``DISCOVERY_SETTLE_S``, however often ``state`` writers come and go meanwhile.
+MAX_SETTLES = 5
+
+
+def writer_ids(node: Any, topic: str) -> set[bytes]:
+    """The endpoint ids (GIDs) of the publishers ``node``'s graph lists on ``topic`` (fully qualified)."""
+    return {bytes(i.endpoint_gid) for i in node.get_publishers_info_by_topic(topic)}
+
+
+class SettleWait:
+    """When a plant's ``state`` writers are old enough to reset it (see the module docstring).
+
+    Best effort: a node's graph can lag (a killed plant's writer stays listed until its
+    lease ends).  No ROS in it: :meth:`check` is given the ids on the graph and the time.
+    """
+
+    def __init__(self) -> None:
+        #: When each ``state`` writer now on the graph was first seen (empty: no plant found).
+        self.writers: dict[bytes, float] = {}
+        #: When the wait in progress began (``None``: none).
+        self.began: float | None = None
+        #: The writers of a plant a manager replaced (``replaced_writers``): not the plant to reset.
+        self.stale: frozenset[bytes] = frozenset()
+
+    def forget(self) -> None:
+        """No plant is found: every writer seen so far is forgotten, and any wait."""
+        self.writers.clear()
+        self.began = None
+
+    def new_run(self, replaced: frozenset[bytes]) -> None:
+        """A run starts: a wait a stopped run left does not count; ``replaced`` names the old plant's
+        writers (those listed now count as the old plant's too), if a manager replaced it."""
+        self.began = None
+        self.stale = frozenset(self.writers) | replaced if replaced else frozenset()
+
+    def check(self, ids: Iterable[bytes], now: float) -> tuple[bool, float, str | None]:
+        """``(settled, look again at, the line to log as a wait begins or None)`` for the ``ids`` on
+        the graph at ``now``."""
+        ids = set(ids)
+        self.writers = {w: self.writers.get(w, now) for w in ids}
+        began = self.began if self.began is not None else now
+        give_up = began + MAX_SETTLES * contract.DISCOVERY_SETTLE_S
+        # A plant its manager replaced is not there until this node's graph shows a writer
+        # the old plant did not have: the old one may still be listed here (our graph lags).
+        unseen = bool(self.stale) and ids <= self.stale
+        newest = max(self.writers.values(), default=began)
+        ready_at = give_up if unseen else min(newest + contract.DISCOVERY_SETTLE_S, give_up)
+        if now >= ready_at:
+            self.began = None
+            self.stale = frozenset()
+            return True, now, None
+        line = None
+        if self.began is None:
+            self.began = now
+            line = ("plant replaced: first reset once its new state writer is seen and discovery has settled"
+                    if unseen else f"plant found: first reset in {ready_at - now:.1f} s, once discovery has "
+                                   "settled (its writers may not know this node's readers yet)")
+        # While the new plant is unseen, look again at the watchdog's pace.
+        return False, (now if unseen else ready_at), line
