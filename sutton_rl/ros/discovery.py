@@ -76,3 +76,40 @@ class SettleWait:
                                    "settled (its writers may not know this node's readers yet)")
         # While the new plant is unseen, look again at the watchdog's pace.
         return False, (now if unseen else ready_at), line
+
+
+#: How long a learner waits for another learner listed in its namespace to leave before it
+#: refuses its run: a learner killed without a word stays on the graph until its DDS
+#: participant's lease ends (Fast DDS: 20 s; 19.8 s measured here after a SIGKILL).
+OTHER_LEARNER_WAIT_S = 25.0
+#: The service that makes a node a learner (relative: the pair's namespace).
+LEARNER_SERVICE = "start_run"
+
+
+def other_learners(node: Any) -> list[str]:
+    """The other nodes of ``node``'s namespace that serve ``start_run`` there (full names, sorted).
+
+    A node with ``node``'s own name and namespace listed once more counts too (its services
+    cannot be told from ``node``'s own): two ``ros2 run sutton_rl learner`` in one namespace.
+    """
+    ns = node.get_namespace()
+    me = node.get_name()
+    service = node.resolve_service_name(LEARNER_SERVICE)
+    found: list[str] = []
+    mine = 0
+    for name, namespace in node.get_node_names_and_namespaces():
+        if namespace != ns:
+            continue
+        full = f"{ns.rstrip('/')}/{name}"
+        if name == me:
+            mine += 1
+            if mine == 2:
+                found.append(f"{full} (a second node of this name)")
+            continue
+        try:
+            served = node.get_service_names_and_types_by_node(name, namespace)
+        except Exception:  # noqa: BLE001 - it left the graph between the two calls
+            continue
+        if any(s == service for s, _ in served):
+            found.append(full)
+    return sorted(found)

@@ -75,7 +75,7 @@ from sutton_rl.learner import (
     learner_config,
     save_weights,
 )
-from sutton_rl.ros.discovery import SettleWait, writer_ids
+from sutton_rl.ros.discovery import OTHER_LEARNER_WAIT_S, SettleWait, other_learners, writer_ids
 from sutton_rl.ros.learner_params import declare_parameters, help_text, parameter_values
 from sutton_rl.ros.main import FLUSH_TIMEOUT_S, TEARDOWN_TIMEOUT_S
 from sutton_rl.ros.params import check_command_line
@@ -161,6 +161,10 @@ class LearnerNode(Node):
         #: Resets that failed the trial they were for (see the module docstring); actions resent.
         self.failed_resets = 0
         self.resends = 0
+        #: Runs refused because another learner serves start_run in this namespace.
+        self.refused_runs = 0
+        self._alone = False  # this run's check for other learners passed
+        self._others_since: float | None = None  # since when other learners are listed here
         self._test_delay = step_delay()
         period = min(0.05, self.config.plant_timeout / 5)
         self._watchdog = self.create_timer(period, self._tick)
@@ -198,6 +202,8 @@ class LearnerNode(Node):
         # A wait cut short by a stopped run does not count for this one.
         self._settle.new_run(contract.parse_writer_ids(str(self.get_parameter("replaced_writers").value)))
         self._clean = True
+        self._alone = bool(self.get_parameter("allow_other_learners").value)
+        self._others_since = None
         c = self.config
         self.get_logger().info(
             f"run {c.run}: {c.task.name}, {c.trials or 'unlimited'} trials, alpha={c.agent.alpha} "
@@ -240,14 +246,51 @@ class LearnerNode(Node):
             self.get_logger().info(f"run {self.config.run} done: {learner.trials_done} trials")
         self.phase = Phase.IDLE
         self.runs_done += 1
+        self._clear_run_options()
+        if self.get_parameter("exit_on_done").value:
+            self.finished = True
+
+    def _clear_run_options(self) -> None:
         # A lease is the run's (its manager sets it with the run's parameters): a run started
         # later by hand is not stopped for want of a manager.  So are the replaced writers.
         once = [Parameter(name, value=off) for name, off in (("lease_timeout", 0.0), ("replaced_writers", ""))
                 if self.get_parameter(name).value]
         if once and not all(r.successful for r in self.set_parameters(once)):
             self.get_logger().warning(f"could not clear {[p.name for p in once]} after run {self.config.run}")
+
+    def _alone_here(self, now: float) -> bool:
+        """No other learner serves ``start_run`` in this namespace (checked before a run's first reset).
+
+        Two learners on one plant both reset it and step it, and both runs lose trials.  One
+        listed is waited for up to :data:`~sutton_rl.ros.discovery.OTHER_LEARNER_WAIT_S` (a
+        killed one stays listed until its DDS lease ends); then the run is refused, in one line.
+        """
+        others = other_learners(self)
+        if not others:
+            if self._others_since is not None:
+                self.get_logger().info("the other learner left this namespace: the run goes on")
+            self._alone, self._others_since = True, None
+            return True
+        if self._others_since is None:
+            self._others_since = now
+            self.get_logger().warning(
+                f"another learner serves start_run in {self.get_namespace()}: {', '.join(others)}; waiting up to "
+                f"{OTHER_LEARNER_WAIT_S:g} s for it to leave (a killed one stays listed until its DDS lease ends)")
+        if now - self._others_since < OTHER_LEARNER_WAIT_S:
+            self.phase = Phase.WAIT_PLANT
+            self._retry_at = now + 0.5
+            return False
+        self.refused_runs += 1
+        self.get_logger().error(
+            f"run {self.config.run} refused: another learner serves start_run in {self.get_namespace()}: "
+            f"{', '.join(others)} (both would reset and step one plant); stop it, run this one in another namespace "
+            "(-r __ns:=/other), or set allow_other_learners:=true")
+        self.phase = Phase.IDLE
+        self.learner = None
+        self._clear_run_options()
         if self.get_parameter("exit_on_done").value:
             self.finished = True
+        return False
 
     # -- the plant's reset ------------------------------------------------------------
     def _plant_found(self) -> bool:
@@ -281,6 +324,8 @@ class LearnerNode(Node):
             return
         if not self._settled(time.monotonic()):
             self.phase = Phase.WAIT_PLANT
+            return
+        if not self._alone and not self._alone_here(time.monotonic()):
             return
         self._cancel_reset()  # the last trial's call, if its answer never came (the trial began at its start state)
         self.phase = Phase.WAIT_RESET
@@ -319,7 +364,7 @@ class LearnerNode(Node):
         if self.phase is Phase.RUNNING:  # begun at its start state, before this answer
             if trial != self.learner.plant_trial:
                 self._fail_trial(f"reset answered trial {trial}, but the start state was of trial "
-                                 f"{self.learner.plant_trial}: is a second plant in this namespace?")
+                                 f"{self.learner.plant_trial}: is a second plant or a second learner in this namespace?")
             return
         if self._expected is not None and trial != self._expected:
             self._fail_trial(f"reset answered trial {trial}; expected {self._expected} (one more than the last "
@@ -604,6 +649,16 @@ def finish(node: LearnerNode) -> None:
     node.flush()
 
 
+#: The exit status of a learner with ``exit_on_done`` whose run was refused (another learner
+#: serves ``start_run`` in its namespace; :mod:`sutton_rl.ros.main` lists every status).
+EXIT_REFUSED = 4
+
+
+def exit_status(node: LearnerNode) -> int:
+    """The status of a learner that ended by itself (``exit_on_done``): 0, or :data:`EXIT_REFUSED`."""
+    return EXIT_REFUSED if node.refused_runs and not node.runs_done else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """``sutton-rl learner`` / ``ros2 run sutton_rl learner``: run until a signal (or the run's end)."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -615,7 +670,8 @@ def main(argv: list[str] | None = None) -> int:
     from sutton_rl.ros.main import run_node
 
     return run_node(PROG, argv, lambda ctx: LearnerNode(context=ctx), EventsExecutor,
-                    done=lambda node: node.finished, finish=finish, errors=(ConfigError, OSError, ValueError),
+                    done=lambda node: node.finished, status=exit_status, finish=finish,
+                    errors=(ConfigError, OSError, ValueError),
                     teardown_timeout=TEARDOWN_TIMEOUT_S)
 
 

@@ -53,6 +53,8 @@ NODE_OPTIONS: dict[str, tuple[Any, str]] = {
                            "manager's heartbeat; 0: no lease)"),
     "instance": ("", "read-only label a sweep manager gives a learner it starts, to tell it from another learner "
                      "in the same namespace ('': none)"),
+    "allow_other_learners": (False, "an expert's override: run even when another learner serves start_run in "
+                                    "this namespace (both would reset and step one plant)"),
     "replaced_writers": ("", "a sweep manager's, for one run: the state writers (endpoint ids in hex, comma-separated) "
                              "of the plant it replaced before the run; the run's first reset waits until another "
                              "state writer is seen ('': none; cleared after the run)"),

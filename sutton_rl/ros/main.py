@@ -26,7 +26,9 @@ SIGTERM and SIGKILL by itself if a node takes too long).  Exit status: 0 after a
 or when the node is ``done``; 2 when the node cannot be built with its parameters (one
 line on stderr, no traceback); 1 when ``finish`` failed (its reason is logged) or a
 bounded end took too long (``Timeout (…)!`` and the stacks on stderr, see below); -14 when
-the process outlived its bound after :func:`run_node` returned.
+the process outlived its bound after :func:`run_node` returned; 4 when a learner with
+``exit_on_done`` refused its run because another learner serves ``start_run`` in its
+namespace (:data:`sutton_rl.ros.learner.EXIT_REFUSED`).
 
 The ordered end can hang in the middleware: a fresh clone's ``make test`` saw a learner
 that had said ``run 0 done`` and saved its weights stay up until the test SIGKILLed it 15

@@ -1,0 +1,105 @@
+"""One learner per namespace, across processes (issue 18), with DDS discovery and leases as they are.
+
+* Two learner processes started at once in one namespace, on one plant: each sees the
+  other and waits ``OTHER_LEARNER_WAIT_S`` for it to leave; the first whose wait ends
+  refuses its run in one line (exit status 4 with ``exit_on_done``) and leaves, and the other
+  then runs alone, or refuses too: never do two learners step the plant.
+* A learner restarted while its SIGKILLed predecessor is still listed (a killed node stays
+  on the graph of those who knew it until its DDS lease ends, about 20 s here; this test's
+  observer still lists it): the new process never discovered the dead one, so its run
+  begins at once and goes on whole.
+
+Both scenarios run side by side, in namespaces of their own, so the test takes one wait.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sutton_rl.processes import start, stop_all
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+TRIALS = 3
+
+
+def _cli() -> list[str]:
+    return [sys.executable, "-m", "sutton_rl.apps.cli"]
+
+
+def _learner(ns: str, log: Path, trials: int):
+    return start([*_cli(), "learner", "--ros-args", "-r", f"__ns:={ns}", "-p", "config_file:=mountain_car.yaml",
+                  "-p", f"trials:={trials}", "-p", "exit_on_done:=true"], log, cwd=REPO_ROOT)
+
+
+def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_lease(ros_context, tmp_path) -> None:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64MultiArray
+
+    from sutton_rl.ros.discovery import OTHER_LEARNER_WAIT_S
+    from sutton_rl.ros.learner import EXIT_REFUSED
+    from sutton_rl.ros.qos import TRIAL_QOS
+
+    pid = os.getpid()
+    twins, heir = f"/one{pid}_twins", f"/one{pid}_heir"
+    node = rclpy.create_node(f"one_learner_observer_{pid}", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    summaries: dict[str, list[int]] = {twins: [], heir: []}
+    for ns in summaries:
+        node.create_subscription(Float64MultiArray, f"{ns}/trial_summary",
+                                 lambda m, ns=ns: summaries[ns].append(int(m.data[1])), TRIAL_QOS)
+    children = []
+    try:
+        plants = [start([*_cli(), "plant", "--ros-args", "-r", f"__ns:={ns}", "-p", "max_steps:=30"],
+                        tmp_path / f"plant{i}.log", cwd=REPO_ROOT) for i, ns in enumerate((twins, heir))]
+        children += plants
+        first = start([*_cli(), "learner", "--ros-args", "-r", f"__ns:={heir}", "-p", "config_file:=mountain_car.yaml",
+                       "-p", "trials:=0"], tmp_path / "first.log", cwd=REPO_ROOT)
+        children.append(first)
+        end = time.monotonic() + 90
+        while not summaries[heir]:
+            assert time.monotonic() < end, f"the first learner did not learn:\n{first.output()}"
+            assert first.poll() is None, first.output()
+            executor.spin_once(timeout_sec=0.05)
+        a, b = _learner(twins, tmp_path / "a.log", TRIALS), _learner(twins, tmp_path / "b.log", TRIALS)
+        first.send(signal.SIGKILL)  # no word to the graph: it stays listed until its lease ends
+        first.wait(10)
+        heir_learner = _learner(heir, tmp_path / "heir.log", TRIALS)
+        children += [a, b, heir_learner]
+        killed_trials = len(summaries[heir])
+        listed_dead = None  # did the observer still list the killed learner when the heir's run began?
+        end = time.monotonic() + OTHER_LEARNER_WAIT_S + 60
+        while any(c.poll() is None for c in (a, b, heir_learner)):
+            assert time.monotonic() < end, "\n".join(c.output()[-1500:] for c in (a, b, heir_learner))
+            executor.spin_once(timeout_sec=0.05)
+            if listed_dead is None and len(summaries[heir]) > killed_trials:
+                listed_dead = ("learner", heir) in node.get_node_names_and_namespaces()
+    finally:
+        stop_all(children)
+        executor.shutdown()
+        node.destroy_node()
+
+    # Each twin waits for the other; the first whose wait ends refuses its run and exits,
+    # and then the other may see it leave and run (or refuse too, if their waits ended together).
+    refused = [t for t in (a, b) if t.returncode == EXIT_REFUSED]
+    assert refused, [t.output() for t in (a, b)]
+    for twin in (a, b):
+        out = twin.output()
+        assert "another learner serves start_run in " + twins in out, out
+        if twin in refused:
+            assert f"run 0 refused: another learner serves start_run in {twins}: {twins}/learner" in out, out
+        else:
+            assert twin.returncode == 0 and "the other learner left this namespace" in out, out
+    assert summaries[twins] == ([] if len(refused) == 2 else list(range(TRIALS))), summaries[twins]
+    out = heir_learner.output()
+    assert heir_learner.returncode == 0, out
+    assert listed_dead, "the killed learner had left the observer's graph before the heir's run began"
+    assert "another learner" not in out, out
+    assert summaries[heir][killed_trials:] == list(range(TRIALS)), (summaries[heir], out)
