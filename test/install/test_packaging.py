@@ -381,7 +381,7 @@ def colcon_install(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('colcon')
     before = checkout_litter()
     started = time.monotonic()
-    # --packages-select (colcon-package-selection) as the README and `make colcon` use it.
+    # --packages-select (colcon-package-selection) as docs/INSTALL.md and `make colcon` use it.
     run(colcon + ['--log-base', str(tmp / 'log'), 'build', '--paths', REPO_ROOT, '--packages-select', PACKAGE,
                   '--build-base', str(tmp / 'build'), '--install-base', str(tmp / 'install'),
                   '--event-handlers', 'console_direct-'],

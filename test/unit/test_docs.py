@@ -1,14 +1,17 @@
-"""The documentation says what the code does: contract tables, parameters, links, layout.
+"""The documentation says what the code does: contract tables, parameters, links, layout, the README.
 
-* The topic tables of ``README.md`` and ``docs/TOPICS.md`` equal
-  :func:`sutton_rl.contract.topics_table` (name, type, QoS wording, publisher or server) and
-  their code tables equal :func:`sutton_rl.contract.codes_table`; every QoS phrase in their
-  prose names a profile the contract really offers.
-* The README lists exactly the parameters the learner and plant nodes declare.
+* The topic table of ``docs/TOPICS.md`` equals :func:`sutton_rl.contract.topics_table` (name,
+  type, QoS wording, publisher or server) and its code table equals
+  :func:`sutton_rl.contract.codes_table`; every QoS phrase in its prose names a profile the
+  contract really offers.
+* ``docs/REFERENCE.md`` lists exactly the parameters the learner and plant nodes declare.
 * Every link and every repository path or ``sutton_rl`` dotted name in ``README.md`` and
   ``docs/*.md`` exists, and nothing refers to files outside the repository.
-* The README's Layout section names every package and module of ``sutton_rl/`` and
+* ``docs/LAYOUT.md``'s tree names every package and module of ``sutton_rl/`` and
   ``sutton_rl_env/`` (the tracked ones, in a git checkout) and nothing else.
+* The README stays a five-minute page (at most 200 lines and 1,700 words), every doc is
+  reachable from it by links, and every command in it names a real make target, program,
+  launch file, option, parameter and file.
 
 Everything is read from the sources (``ast``, file system), so no ROS is needed.  On a
 failure the message shows what the docs should say (e.g. the contract's table rows).
@@ -18,21 +21,32 @@ from __future__ import annotations
 
 import ast
 import re
+import shlex
 import subprocess
 from pathlib import Path
 
 import pytest
 
 from sutton_rl import contract
+from sutton_rl.apps.cli import COMMANDS
 from sutton_rl.learner import PARAMETER_DOCS
 
 ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
 TOPICS = ROOT / "docs" / "TOPICS.md"
+#: Where the node programs' parameters are listed.
+REFERENCE = ROOT / "docs" / "REFERENCE.md"
+#: Where the module layout tree is (its section "The tree").
+LAYOUT = ROOT / "docs" / "LAYOUT.md"
+#: Documents whose topic and code tables must equal the contract's.
+CONTRACT_DOCS = [TOPICS]
+#: The README's budget: a newcomer reads it in five minutes (``wc -l -w README.md``).
+README_MAX_LINES = 200
+README_MAX_WORDS = 1700
 DOCS = sorted((ROOT / "docs").glob("*.md")) + sorted((ROOT / "docs").glob("*/README.md"))
 #: Documents whose links, paths and names are checked.
 CHECKED_DOCS = [README, *DOCS]
-#: The packages the README's Layout section must cover.
+#: The packages the layout tree must cover.
 LAYOUT_PACKAGES = ("sutton_rl", "sutton_rl_env")
 #: Top-level folders whose paths the docs may name (as `folder/...`).
 REPO_FOLDERS = ("sutton_rl", "sutton_rl_env", "config", "launch", "test", "tools", "benchmarks", "docs",
@@ -112,7 +126,7 @@ def _topic_rows_markdown() -> str:
                      for n, t, q, p in contract.topics_table())
 
 
-@pytest.mark.parametrize("doc", [README, TOPICS], ids=_rel)
+@pytest.mark.parametrize("doc", CONTRACT_DOCS, ids=_rel)
 def test_topic_table_equals_the_contract(doc: Path) -> None:
     rows = table_with_header(doc, "name", "type", "QoS")
     got = [tuple(_plain(c) for c in r[:4]) for r in rows]
@@ -132,7 +146,7 @@ def test_timing_constants_named_in_the_docs_have_the_contracts_values() -> None:
     assert found, "no doc names a timing constant as \"`NAME` (N s\" (docs/TOPICS.md did, DISCOVERY_SETTLE_S)"
 
 
-@pytest.mark.parametrize("doc", [README, TOPICS], ids=_rel)
+@pytest.mark.parametrize("doc", CONTRACT_DOCS, ids=_rel)
 def test_trial_summary_fields_equal_the_contract(doc: Path) -> None:
     row = next(r for r in table_with_header(doc, "name", "type", "QoS") if _plain(r[0]) == contract.TRIAL_SUMMARY)
     m = re.search(r"`\[([^\]`]*)\]`", row[4])
@@ -140,7 +154,7 @@ def test_trial_summary_fields_equal_the_contract(doc: Path) -> None:
     assert [f.strip() for f in m.group(1).split(",")] == list(contract.SUMMARY_FIELDS)
 
 
-@pytest.mark.parametrize("doc", [README, TOPICS], ids=_rel)
+@pytest.mark.parametrize("doc", CONTRACT_DOCS, ids=_rel)
 def test_code_table_equals_the_contract(doc: Path) -> None:
     rows = table_with_header(doc, "field", "code", "name")
     got: dict[str, dict[int, str]] = {}
@@ -153,7 +167,7 @@ def test_code_table_equals_the_contract(doc: Path) -> None:
     assert got == want
 
 
-@pytest.mark.parametrize("doc", [README, TOPICS], ids=_rel)
+@pytest.mark.parametrize("doc", CONTRACT_DOCS, ids=_rel)
 def test_qos_phrases_name_profiles_the_contract_offers(doc: Path) -> None:
     """Prose like "transient local, keep last 100" must match some topic's real profile."""
     offered = {t.qos.describe().split(", ", 1)[1] for t in contract.TOPICS.values()}
@@ -235,16 +249,18 @@ def plant_parameters() -> set[str]:
     raise AssertionError("sutton_rl/ros/plant.py: class PlantNodeConfig not found")
 
 
-def test_readme_lists_the_learner_parameters() -> None:
-    said = _parameter_names(_paragraph(README, "**Learner parameters**"))
+def test_reference_lists_the_learner_parameters() -> None:
+    said = _parameter_names(_paragraph(REFERENCE, "**Learner parameters**"))
     want = learner_parameters()
-    assert said == want, f"README learner parameters: missing {sorted(want - said)}, not declared {sorted(said - want)}"
+    assert said == want, (f"{_rel(REFERENCE)} learner parameters: missing {sorted(want - said)}, "
+                          f"not declared {sorted(said - want)}")
 
 
-def test_readme_lists_the_plant_parameters() -> None:
-    said = {"plant" if s == "plant.<field>" else s for s in _parameter_names(_paragraph(README, "**Plant parameters**"))}
+def test_reference_lists_the_plant_parameters() -> None:
+    said = {"plant" if s == "plant.<field>" else s for s in _parameter_names(_paragraph(REFERENCE, "**Plant parameters**"))}
     want = plant_parameters()
-    assert said == want, f"README plant parameters: missing {sorted(want - said)}, not declared {sorted(said - want)}"
+    assert said == want, (f"{_rel(REFERENCE)} plant parameters: missing {sorted(want - said)}, "
+                          f"not declared {sorted(said - want)}")
 
 
 # ----------------------------------------------------------------------------- links and paths
@@ -280,9 +296,35 @@ def test_links_resolve_inside_the_repository(doc: Path) -> None:
 def test_readme_doc_links_exist() -> None:
     text = README.read_text(encoding="utf-8")
     named = set(re.findall(r"docs/[\w./-]*\w", text))
-    assert {"docs/TOPICS.md", "docs/PAPER.md", "docs/BENCHMARKS.md", "docs/RECORDING.md"} <= named
+    assert {"docs/TOPICS.md", "docs/PAPER.md", "docs/BENCHMARKS.md", "docs/RECORDING.md", "docs/REFERENCE.md",
+            "docs/LAYOUT.md", "docs/SWEEPS.md", "docs/GYMNASIUM.md", "docs/INSTALL.md"} <= named
     missing = sorted(n for n in named if not (ROOT / n).exists())
     assert not missing, f"README names docs that do not exist: {missing}"
+
+
+def test_every_doc_is_reachable_from_the_readme() -> None:
+    """Following links from the README reaches every ``docs/*.md`` (the reference left it for docs/)."""
+    seen, todo = {README}, [README]
+    while todo:
+        doc = todo.pop()
+        for target in _links(doc.read_text(encoding="utf-8")):
+            file = target.partition("#")[0]
+            if not file or re.match(r"[a-z]+:", target):
+                continue
+            path = (doc.parent / file).resolve()
+            if path.suffix == ".md" and path.is_file() and path not in seen:
+                seen.add(path)
+                todo.append(path)
+    unreached = sorted(_rel(d) for d in DOCS if d.resolve() not in seen)
+    assert not unreached, f"no chain of links from README.md reaches {unreached}: link them from the README or a doc"
+
+
+def test_readme_stays_within_its_budget() -> None:
+    text = README.read_text(encoding="utf-8")
+    lines, words = text.count("\n"), len(text.split())  # as wc -l -w counts them
+    assert lines <= README_MAX_LINES and words <= README_MAX_WORDS, (
+        f"README.md has {lines} lines and {words} words; its budget is {README_MAX_LINES} lines and "
+        f"{README_MAX_WORDS} words: move reference material into docs/*.md and link it")
 
 
 def _outside_patterns() -> re.Pattern[str]:
@@ -386,9 +428,9 @@ def test_dotted_names_in_docs_exist(doc: Path) -> None:
 
 
 def layout_tree() -> set[str]:
-    """The paths named by the README's Layout tree (``pkg/``, ``pkg/sub/``, ``pkg/mod.py``)."""
-    block = re.search(r"```[^\n]*\n(.*?)```", section(README, "Layout"), flags=re.S)
-    assert block, "README's Layout section has no tree (a fenced code block)"
+    """The paths named by the layout tree of docs/LAYOUT.md (``pkg/``, ``pkg/sub/``, ``pkg/mod.py``)."""
+    block = re.search(r"```[^\n]*\n(.*?)```", section(LAYOUT, "The tree"), flags=re.S)
+    assert block, f"{_rel(LAYOUT)}'s section 'The tree' has no tree (a fenced code block)"
     stack: list[tuple[int, str]] = []
     paths = set()
     for line in block.group(1).splitlines():
@@ -435,7 +477,160 @@ def tree_on_disk() -> set[str]:
     return paths
 
 
-def test_readme_layout_matches_the_tree() -> None:
+def test_layout_doc_matches_the_tree() -> None:
     said, real = layout_tree(), tree_on_disk()
-    assert said == real, (f"README Layout: missing {sorted(real - said)}, "
+    assert said == real, (f"{_rel(LAYOUT)}: missing {sorted(real - said)}, "
                           f"not in the tree {sorted(said - real)}")
+
+
+# ----------------------------------------------------------------------------- the README's commands
+
+
+#: ``sutton-rl``'s own options (before a command name).
+CLI_OPTIONS = ("--help", "--version", "--list", "--dry-run")
+
+
+def readme_commands() -> list[str]:
+    """The README's command lines: each line of its ``bash`` blocks, and each inline code span
+    that starts with ``make ``, ``sutton-rl`` or ``ros2 ``."""
+    text = README.read_text(encoding="utf-8")
+    lines = [ln for block in re.findall(r"```bash\n(.*?)```", text, flags=re.S) for ln in block.splitlines()]
+    spans = re.findall(r"`([^`]+)`", _strip_code_blocks(text).replace("\n", " "))
+    lines += [s for s in spans if re.match(r"(make |sutton-rl\b|ros2 )", s)]
+    return [ln.strip() for ln in lines if ln.strip() and not ln.strip().startswith("#")]
+
+
+def make_targets() -> set[str]:
+    return set(re.findall(r"^([\w-]+):", (ROOT / "Makefile").read_text(encoding="utf-8"), flags=re.M))
+
+
+def _module_file(module: str) -> Path:
+    return ROOT / (module.replace(".", "/") + ".py")
+
+
+def _dict_keys(tree: ast.Module, *names: str) -> set[str]:
+    """The string keys of the module-level dicts ``names`` (parameter tables)."""
+    keys = set()
+    for node in tree.body:
+        target = node.targets[0] if isinstance(node, ast.Assign) else getattr(node, "target", None)
+        if isinstance(target, ast.Name) and target.id in names and isinstance(node.value, ast.Dict):
+            keys |= {k.value for k in node.value.keys if isinstance(k, ast.Constant) and isinstance(k.value, str)}
+    return keys
+
+
+def program_parameters(command: str) -> set[str]:
+    """The ROS parameters of a ``sutton-rl`` command's node (``plant`` stands for ``plant.<field>``)."""
+    if command == "learner":
+        return learner_parameters()
+    if command == "plant":
+        return plant_parameters()
+    tree = ast.parse(_module_file(COMMANDS[command].module).read_text(encoding="utf-8"))
+    return _declared_literals(tree) | _dict_keys(tree, "PARAMETERS", "PARAMETER_DOCS", "_NODE_OPTIONS")
+
+
+def _check_file_argument(value: str, where: str) -> list[str]:
+    """A repository path or a bare config name given to a command must exist."""
+    if re.match(rf"(?:{'|'.join(REPO_FOLDERS)})/", value):
+        return [] if (ROOT / value).exists() else [f"{where}: {value} does not exist"]
+    if re.fullmatch(r"[\w-]+\.yaml", value):
+        return [] if (ROOT / "config" / value).exists() else [f"{where}: config/{value} does not exist"]
+    return []
+
+
+def check_program_arguments(command: str, args: list[str], where: str) -> list[str]:
+    """Problems with ``sutton-rl <command> args``: unknown options, parameters or files."""
+    problems = []
+    source = _module_file(COMMANDS[command].module).read_text(encoding="utf-8")
+    own, ros = (args[: args.index("--ros-args")], args[args.index("--ros-args") + 1:]) if "--ros-args" in args \
+        else (args, [])
+    for token in own:
+        if token.startswith("--"):
+            option = token.split("=")[0]
+            if f'"{option}"' not in source and f"'{option}'" not in source:
+                problems.append(f"{where}: {command} has no option {option}")
+        else:
+            problems += _check_file_argument(token, where)
+    params = program_parameters(command)
+    for flag, value in zip(ros, ros[1:]):
+        if flag != "-p":
+            continue
+        name, _, val = value.partition(":=")
+        if name.split(".")[0] not in params:
+            problems.append(f"{where}: {command} has no parameter {name}")
+        problems += _check_file_argument(val, where)
+    return problems
+
+
+def launch_arguments() -> set[str]:
+    return _dict_keys(ast.parse((ROOT / "launch" / "pair.launch.py").read_text(encoding="utf-8")), "ARGUMENTS")
+
+
+def check_command(line: str) -> list[str]:
+    """Problems with one README command line (empty: it names only things that exist)."""
+    words = shlex.split(line, comments=True)
+    where = f"README `{line}`"
+    if words[0] == "make":
+        problems = [f"{where}: no make target {t}" for t in words[1:] if "=" not in t and t not in make_targets()]
+        for assignment in (w for w in words[1:] if w.startswith("ARGS=")):
+            problems += check_program_arguments("demo", shlex.split(assignment[len("ARGS="):]), where)
+        return problems
+    if words[0] == "sutton-rl":
+        rest = words[1:]
+        while rest and rest[0] in CLI_OPTIONS:
+            rest = rest[1:]
+        if not rest:
+            return []
+        if rest[0] not in COMMANDS:
+            return [f"{where}: sutton-rl has no command {rest[0]}"]
+        return check_program_arguments(rest[0], rest[1:], where)
+    if words[:3] == ["ros2", "run", "sutton_rl"] and len(words) > 3:
+        if not (ROOT / "ros_exec" / words[3]).is_file() or words[3] not in COMMANDS:
+            return [f"{where}: no ROS executable {words[3]} (ros_exec/)"]
+        return check_program_arguments(words[3], words[4:], where)
+    if words[:3] == ["ros2", "launch", "sutton_rl"] and len(words) > 3:
+        if not (ROOT / "launch" / words[3]).is_file():
+            return [f"{where}: no launch file launch/{words[3]}"]
+        names = {w.partition(":=")[0] for w in words[4:] if ":=" in w}
+        return [f"{where}: the launch files have no argument {n}" for n in sorted(names - launch_arguments())]
+    return [f"{where}: not a command this test knows (make, sutton-rl, ros2 run/launch sutton_rl)"]
+
+
+def test_readme_commands_name_real_targets_programs_options_and_files() -> None:
+    commands = readme_commands()
+    assert any(c.startswith("make demo") for c in commands) and any(c.startswith("make test") for c in commands)
+    assert any(c.startswith("sutton-rl sweep") for c in commands), "README shows no sweep command"
+    problems = [p for c in commands for p in check_command(c)]
+    assert not problems, "\n".join(problems)
+
+
+def test_readme_inline_parameters_are_declared() -> None:
+    """An inline ``-p name:=value`` in the README is a parameter of some node program."""
+    spans = re.findall(r"`-p ([\w.]+):=[^`]*`", _strip_code_blocks(README.read_text(encoding="utf-8")).replace("\n", " "))
+    known = set().union(*(program_parameters(c) for c in ("learner", "plant", "record", "check-plant")))
+    unknown = sorted(n for n in spans if n.split(".")[0] not in known)
+    assert spans and not unknown, f"README names parameters no node declares: {unknown}"
+
+
+@pytest.mark.parametrize("line, problem", [
+    ("make demos", "no make target"),
+    ('make demo ARGS="--taks acrobot"', "no option --taks"),
+    ("sutton-rl swep config/sweep_small.yaml", "no command swep"),
+    ("sutton-rl sweep config/sweep_smal.yaml", "does not exist"),
+    ("sutton-rl sweep config/sweep_small.yaml --mdoe graph", "no option --mdoe"),
+    ("sutton-rl plant --ros-args -p tsk:=acrobot", "no parameter tsk"),
+    ("sutton-rl learner --ros-args -p config_file:=acrobt.yaml", "does not exist"),
+    ("ros2 launch sutton_rl mountain_car.launch.py namespce:=p", "no argument namespce"),
+    ("ros2 launch sutton_rl mountain.launch.py", "no launch file"),
+    ("ros2 run sutton_rl lerner", "no ROS executable"),
+    ("python3 -m sutton_rl", "not a command"),
+])
+def test_the_command_check_catches_a_wrong_command(line: str, problem: str) -> None:
+    problems = check_command(line)
+    assert any(problem in p for p in problems), f"{line!r}: expected a problem with {problem!r}, got {problems}"
+
+
+def test_the_command_check_passes_real_commands() -> None:
+    for line in ("make test-fast", "sutton-rl --help", "sutton-rl plant --ros-args -p plant.gravity:=0.0025",
+                 "ros2 run sutton_rl check_plant --ros-args -r __ns:=/x",
+                 "sutton-rl analyze runs/demo/mcap --out figs --first 20 --log-y"):
+        assert check_command(line) == [], line

@@ -1,6 +1,6 @@
 """The import layers: imports only go downward, rclpy only in the ROS layer, a pure core.
 
-Layers, lowest first (README, "Layout"):
+Layers, lowest first (docs/LAYOUT.md, "Layers"):
 
 0. ``sutton_rl.contract``, ``sutton_rl.core.*`` (and the package ``__init__`` with its
    compile-cache set-up): numpy, numba and the standard library only;
