@@ -7,7 +7,7 @@ work; the plant/learner pair simulates mountain car and learns it (Sarsa(λ), th
 Figure 4 settings).  Runs are interleaved (ping-pong, pair, ping-pong, …) and each rate
 is measured over the same window from the ``trial_summary`` stream (the ping-pong
 publishes one summary per 100 steps), after a warm-up.  Prints the median of the runs and
-the ratio, the figure the README quotes (target: pair >= 0.8 x ping-pong).  A third
+the ratio, the figure docs/BENCHMARKS.md quotes (target: pair >= 0.8 x ping-pong).  A third
 variant runs the pair with the recorder node recording every step and trial to MCAP
 (target: at most 10 % slower than the unrecorded pair).
 

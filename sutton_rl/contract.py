@@ -4,7 +4,7 @@ Names, message types, header layouts and offsets, status and end codes, QoS prof
 the CDR codec of the contract's messages live here as plain data (standard library and
 numpy only: no rclpy, so the core, the recorder's MCAP path and the offline analysis can
 use it). The ROS layer builds its ``QoSProfile`` objects from :data:`TOPICS`
-(:mod:`sutton_rl.ros.qos`); ``docs/TOPICS.md`` and the README's contract table are checked
+(:mod:`sutton_rl.ros.qos`); ``docs/TOPICS.md``'s contract tables are checked
 against :func:`topics_table` by a test.
 
 A **plant** serves ``reset`` and publishes ``reward`` then ``state`` for each action it
