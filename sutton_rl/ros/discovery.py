@@ -12,6 +12,7 @@ waits again, while a plant that stayed is reset at once.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from enum import Enum
 from typing import Any
 
 from sutton_rl import contract
@@ -113,3 +114,41 @@ def other_learners(node: Any) -> list[str]:
         if any(s == service for s, _ in served):
             found.append(full)
     return sorted(found)
+
+
+class Verdict(Enum):
+    """What :meth:`OtherLearners.check` says of a run about to begin."""
+
+    ALONE = "alone"  # no other learner here: the run goes on
+    WAIT = "wait"  # another one is listed: look again soon
+    REFUSE = "refuse"  # it stayed past OTHER_LEARNER_WAIT_S: the run is refused
+
+
+class OtherLearners:
+    """The wait for other learners of a namespace to leave before a run's first reset (one run's).
+
+    A learner killed without a word stays on the graph of the nodes that knew it until its DDS
+    lease ends, so one listed is waited for up to :data:`OTHER_LEARNER_WAIT_S`.  No ROS in it.
+    """
+
+    def __init__(self) -> None:
+        self.since: float | None = None  # since when others are listed
+
+    def check(self, others: list[str], now: float, namespace: str, run: int) -> tuple[Verdict, str | None]:
+        """The verdict for the learners ``others`` listed at ``now``, and the line to log (or None)."""
+        if not others:
+            line = "the other learner left this namespace: the run goes on" if self.since is not None else None
+            self.since = None
+            return Verdict.ALONE, line
+        names = ", ".join(others)
+        if self.since is None:
+            self.since = now
+            return Verdict.WAIT, (f"another learner serves start_run in {namespace}: {names}; waiting up to "
+                                  f"{OTHER_LEARNER_WAIT_S:g} s for it to leave (a killed one stays listed until "
+                                  "its DDS lease ends)")
+        if now - self.since < OTHER_LEARNER_WAIT_S:
+            return Verdict.WAIT, None
+        self.since = None
+        return Verdict.REFUSE, (f"run {run} refused: another learner serves start_run in {namespace}: {names} "
+                                "(both would reset and step one plant); stop it, run this one in another namespace "
+                                "(-r __ns:=/other), or set allow_other_learners:=true")

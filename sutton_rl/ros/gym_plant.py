@@ -49,7 +49,7 @@ from sutton_rl.core.config import ConfigError
 from sutton_rl.experiment import resolve_config
 from sutton_rl.plant import TrialCore, check_run_fields
 from sutton_rl.ros.main import run_node
-from sutton_rl.ros.params import check_command_line, declare
+from sutton_rl.ros.params import check_command_line, command_line_parameters, declare
 from sutton_rl.ros.plant import PlantNode, spin_slice
 
 PROG = "sutton-rl plant"
@@ -185,26 +185,6 @@ class GymPlantNode(PlantNode):
 # ----------------------------------------------------------------------------- program
 
 
-def _ros_parameters(args: Sequence[str]) -> tuple[dict[str, str], list[str]]:
-    """``-p name:=value`` parameters (last wins; a ``node:`` prefix dropped) and ``--params-file`` paths."""
-    params: dict[str, str] = {}
-    files: list[str] = []
-    in_ros = False
-    items = list(args)
-    for i, a in enumerate(items):
-        if a == "--ros-args":
-            in_ros = True
-        elif a == "--":
-            in_ros = False
-        elif in_ros and i + 1 < len(items) and a in ("-p", "--param"):
-            name, sep, value = items[i + 1].partition(":=")
-            if sep:
-                params[name.rpartition(":")[2]] = value
-        elif in_ros and i + 1 < len(items) and a == "--params-file":
-            files.append(items[i + 1])
-    return params, files
-
-
 def _yaml_has_key(data: Any, key: str) -> bool:
     if isinstance(data, Mapping):
         return any(k == key and str(v).strip() for k, v in data.items()) or any(
@@ -219,7 +199,7 @@ def wants_gymnasium(args: Sequence[str]) -> bool:
     ``config_file`` given describes a Gymnasium task (``task.interface.gymnasium_id``).
     A file that cannot be read says no here: the plant node then reports it in one line.
     """
-    params, files = _ros_parameters(args)
+    params, files = command_line_parameters(args)
     if params.get("gymnasium_id", "").strip():
         return True
     for path in files:

@@ -40,7 +40,6 @@ learner sets it back to 0 when the run ends.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
@@ -49,22 +48,18 @@ from enum import Enum
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension, String
+from std_msgs.msg import Float64MultiArray, Int64MultiArray, String
 from std_srvs.srv import Trigger
 
 from sutton_rl import contract
-from sutton_rl.contract import multiarray_data, parse_reset_answer, resend_after
+from sutton_rl.contract import parse_reset_answer, resend_after
 from sutton_rl.core.config import ConfigError
 from sutton_rl.core.records import (
     DIVERGED,
     END_NAMES,
-    summary_array,
-    trajectory_data,
-    trajectory_layout,
-    weights_data,
-    weights_layout,
 )
 from sutton_rl.learner import (
     PARAMETER_DOCS,
@@ -75,11 +70,12 @@ from sutton_rl.learner import (
     learner_config,
     save_weights,
 )
-from sutton_rl.ros.discovery import OTHER_LEARNER_WAIT_S, SettleWait, other_learners, writer_ids
+from sutton_rl.ros.discovery import OtherLearners, SettleWait, Verdict, other_learners, writer_ids
+from sutton_rl.ros.learner_outputs import RunOutputs, float64_payload
 from sutton_rl.ros.learner_params import declare_parameters, help_text, parameter_values
 from sutton_rl.ros.main import FLUSH_TIMEOUT_S, TEARDOWN_TIMEOUT_S
-from sutton_rl.ros.params import check_command_line
-from sutton_rl.ros.qos import LATCHED_QOS, STEP_QOS, TRIAL_QOS, profile
+from sutton_rl.ros.params import check_command_line, command_line_fqn, given_flag
+from sutton_rl.ros.qos import STEP_QOS, profile
 
 PROG = "sutton-rl learner"
 #: The learner's state and reward readers: the contract's profile with a queue sized to a
@@ -119,9 +115,15 @@ class Phase(Enum):
 class LearnerNode(Node):
     """ROS face of :class:`~sutton_rl.learner.Learner`; see the module docstring."""
 
+    #: A managed (lifecycle) learner is :class:`sutton_rl.ros.learner_lifecycle.ManagedLearnerNode`.
+    MANAGED = False
+
     def __init__(self, *, context=None, node_name: str = "learner", namespace: str | None = None, **kw) -> None:
         super().__init__(node_name, context=context, namespace=namespace, **kw)
         self.config: LearnerConfig = declare_parameters(self)  # start-up check: raises ConfigError
+        if bool(self.get_parameter("managed").value) != self.MANAGED:
+            raise ConfigError(f"managed = {str(not self.MANAGED).lower()} is not allowed for {type(self).__name__}; "
+                              "allowed: the learner program picks ManagedLearnerNode for managed:=true")
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         # Raw subscriptions: the two arrays are read straight from the CDR bytes (see
@@ -131,10 +133,7 @@ class LearnerNode(Node):
                                                     raw=True)
         self._lease_sub = self.create_subscription(String, LEASE_TOPIC, self._on_lease, STEP_QOS, raw=True)
         self._action_pub = self.create_publisher(Int64MultiArray, "action", STEP_QOS)
-        self._summary_pub = self.create_publisher(Float64MultiArray, "trial_summary", TRIAL_QOS)
-        self._traj_pub = self.create_publisher(Float64MultiArray, "trial_trajectory", TRIAL_QOS)
-        self._weights_pub = self.create_publisher(Float64MultiArray, "weights", LATCHED_QOS)
-        self._config_pub = self.create_publisher(String, "run_config", LATCHED_QOS)
+        self._out = RunOutputs(self)
         self._reset = self.create_client(Trigger, "reset")
         self.create_service(Trigger, "start_run", self._srv_start)
         self.create_service(Trigger, "stop_run", self._srv_stop)
@@ -164,11 +163,17 @@ class LearnerNode(Node):
         #: Runs refused because another learner serves start_run in this namespace.
         self.refused_runs = 0
         self._alone = False  # this run's check for other learners passed
-        self._others_since: float | None = None  # since when other learners are listed here
+        self._others = OtherLearners()
+        #: A managed learner's deactivate holds the run between steps (``learner_lifecycle``).
+        self.paused = False
+        self._held = False  # a step was ready while paused: it is decided on resume
+        self._moved_on = False  # the plant stepped on while paused (real time): the trial cannot go on
         self._test_delay = step_delay()
         period = min(0.05, self.config.plant_timeout / 5)
-        self._watchdog = self.create_timer(period, self._tick)
-        if self.get_parameter("autostart").value:
+        # The watchdog keeps wall time on a steady clock whatever the node's clock: with
+        # use_sim_time a stalled /clock would stop a ROS-time timer, and a dead plant with it.
+        self._watchdog = self.create_timer(period, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if self.get_parameter("autostart").value and not self.MANAGED:
             self.start_run()
 
     # -- parameters -------------------------------------------------------------------
@@ -190,11 +195,11 @@ class LearnerNode(Node):
             return False, f"a run is in progress ({self.phase.value}); call stop_run first"
         try:
             self.config = learner_config(parameter_values(self))
-            self.learner = Learner(self.config)
+            self.learner = self._new_learner()
         except (ConfigError, OSError, ValueError) as exc:
             self.get_logger().error(f"cannot start a run: {exc}")
             return False, str(exc)
-        self._config_pub.publish(String(data=json.dumps(self.config.to_dict())))
+        self._out.run_config(self.config)
         self.phase = Phase.WAIT_PLANT
         self._since = self._lease_at = time.monotonic()
         self._expected = None  # the first reset of a run may answer any trial
@@ -203,7 +208,7 @@ class LearnerNode(Node):
         self._settle.new_run(contract.parse_writer_ids(str(self.get_parameter("replaced_writers").value)))
         self._clean = True
         self._alone = bool(self.get_parameter("allow_other_learners").value)
-        self._others_since = None
+        self._others = OtherLearners()
         c = self.config
         self.get_logger().info(
             f"run {c.run}: {c.task.name}, {c.trials or 'unlimited'} trials, alpha={c.agent.alpha} "
@@ -212,6 +217,10 @@ class LearnerNode(Node):
         )
         self._request_reset()
         return True, f"run {c.run} started"
+
+    def _new_learner(self) -> Learner:
+        """The tables of a new run (a managed learner builds them at configure)."""
+        return Learner(self.config)
 
     def stop_run(self) -> tuple[bool, str]:
         """Stop the run; the trial in progress is reported as aborted."""
@@ -261,30 +270,21 @@ class LearnerNode(Node):
     def _alone_here(self, now: float) -> bool:
         """No other learner serves ``start_run`` in this namespace (checked before a run's first reset).
 
-        Two learners on one plant both reset it and step it, and both runs lose trials.  One
-        listed is waited for up to :data:`~sutton_rl.ros.discovery.OTHER_LEARNER_WAIT_S` (a
-        killed one stays listed until its DDS lease ends); then the run is refused, in one line.
+        See :class:`sutton_rl.ros.discovery.OtherLearners`: one listed is waited for, then the
+        run is refused in one line (the node lives, idle).
         """
-        others = other_learners(self)
-        if not others:
-            if self._others_since is not None:
-                self.get_logger().info("the other learner left this namespace: the run goes on")
-            self._alone, self._others_since = True, None
+        verdict, line = self._others.check(other_learners(self), now, self.get_namespace(), self.config.run)
+        if line is not None:
+            log = self.get_logger()
+            (log.error if verdict is Verdict.REFUSE else log.warning if verdict is Verdict.WAIT else log.info)(line)
+        if verdict is Verdict.ALONE:
+            self._alone = True
             return True
-        if self._others_since is None:
-            self._others_since = now
-            self.get_logger().warning(
-                f"another learner serves start_run in {self.get_namespace()}: {', '.join(others)}; waiting up to "
-                f"{OTHER_LEARNER_WAIT_S:g} s for it to leave (a killed one stays listed until its DDS lease ends)")
-        if now - self._others_since < OTHER_LEARNER_WAIT_S:
+        if verdict is Verdict.WAIT:
             self.phase = Phase.WAIT_PLANT
             self._retry_at = now + 0.5
             return False
         self.refused_runs += 1
-        self.get_logger().error(
-            f"run {self.config.run} refused: another learner serves start_run in {self.get_namespace()}: "
-            f"{', '.join(others)} (both would reset and step one plant); stop it, run this one in another namespace "
-            "(-r __ns:=/other), or set allow_other_learners:=true")
         self.phase = Phase.IDLE
         self.learner = None
         self._clear_run_options()
@@ -420,6 +420,9 @@ class LearnerNode(Node):
         data = self._payload(raw, "state")
         if data is None:
             return
+        if self.paused and self.phase is Phase.RUNNING and len(data) >= 2 and data[0] == self.learner.plant_trial \
+                and data[1] > self.learner.step:
+            self._moved_on = True  # a later step of this trial: the plant did not wait for us
         if self.phase is Phase.RUNNING:
             self._offer(self.learner.offer_state, data, "state")
         elif self.phase is Phase.WAIT_RESET:
@@ -476,7 +479,10 @@ class LearnerNode(Node):
             self.learner.clamp_note = None
             self._warn("clamp", note)
         if ready:
-            self._step()
+            if self.paused:
+                self._held = True
+            else:
+                self._step()
 
     def _step(self) -> None:
         if self._test_delay:
@@ -507,6 +513,8 @@ class LearnerNode(Node):
     # -- watchdog ---------------------------------------------------------------------
     def _tick(self) -> None:
         now = time.monotonic()
+        if self.paused:
+            return  # an inactive managed learner expects silence (and its manager's lease pauses too)
         if self.phase is not Phase.IDLE and self._lease_lapsed(now):
             return
         if self.phase is Phase.WAIT_PLANT:
@@ -579,11 +587,7 @@ class LearnerNode(Node):
             self._clean = False
         if not self.context.ok():
             return  # after a signal: nothing can be sent any more (weights_out is still saved)
-        self._summary_pub.publish(Float64MultiArray(data=summary_array(
-            rec.run, rec.trial, rec.steps, rec.ret, rec.end, rec.clamped, rec.plant_trial, len(rec.overridden)).tolist()))
-        msg = Float64MultiArray(data=trajectory_data(rec.run, rec.trial, rec.rows, rec.overridden))
-        _set_layout(msg, trajectory_layout(rec.rows.shape[0], self.learner.obs_dim, len(rec.overridden)))
-        self._traj_pub.publish(msg)
+        self._out.trial(rec, self.learner.obs_dim)
         if rec.end == DIVERGED:
             self.get_logger().warning(
                 f"trial {rec.trial}: the TD error or a weight became inf/NaN at step {rec.steps}: that update was not "
@@ -595,10 +599,7 @@ class LearnerNode(Node):
     def _publish_weights(self, w: np.ndarray) -> None:
         if not self.context.ok():
             return
-        learner = self.learner
-        msg = Float64MultiArray(data=weights_data(self.config.run, learner.trials_done, w))
-        _set_layout(msg, weights_layout(w.shape[0], w.shape[1]))
-        self._weights_pub.publish(msg)
+        self._out.weights(self.config.run, self.learner.trials_done, w)
 
     def flush(self, timeout_s: float = FLUSH_TIMEOUT_S) -> None:
         """Wait until subscribers acknowledged the per-trial messages and the actions (before exiting).
@@ -606,13 +607,8 @@ class LearnerNode(Node):
         The actions too: a recorder that is behind gets the last ones only from a publisher
         that still exists.  At most ``timeout_s`` in all (a subscriber that died never acknowledges).
         """
-        from rclpy.duration import Duration
-
-        if not self.context.ok():
-            return
-        end = time.monotonic() + timeout_s
-        for pub in (self._summary_pub, self._traj_pub, self._weights_pub, self._action_pub):
-            pub.wait_for_all_acked(Duration(seconds=max(0.0, end - time.monotonic())))
+        if self.context.ok():
+            self._out.flush([self._action_pub], timeout_s)
 
     def _drop(self, what: str, text: str) -> None:
         self.dropped[what] = self.dropped.get(what, 0) + 1
@@ -624,16 +620,6 @@ class LearnerNode(Node):
         if now - self._warned.get(key, -math.inf) >= 1.0:
             self._warned[key] = now
             self.get_logger().warning(text)
-
-
-def float64_payload(raw: bytes) -> np.ndarray:
-    """The ``data`` of a serialized Float64MultiArray (the contract's fast path)."""
-    return multiarray_data(raw)
-
-
-def _set_layout(msg: Float64MultiArray, layout) -> None:
-    msg.layout.dim = [MultiArrayDimension(label=lab, size=size, stride=stride) for lab, size, stride in layout.dims]
-    msg.layout.data_offset = layout.data_offset
 
 
 def finish(node: LearnerNode) -> None:
@@ -669,7 +655,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from sutton_rl.ros.main import run_node
 
-    return run_node(PROG, argv, lambda ctx: LearnerNode(context=ctx), EventsExecutor,
+    node_cls = LearnerNode
+    if given_flag(argv, "managed", command_line_fqn(argv, "learner")):
+        from sutton_rl.ros.learner_lifecycle import ManagedLearnerNode
+
+        node_cls = ManagedLearnerNode
+    return run_node(PROG, argv, lambda ctx: node_cls(context=ctx), EventsExecutor,
                     done=lambda node: node.finished, status=exit_status, finish=finish,
                     errors=(ConfigError, OSError, ValueError),
                     teardown_timeout=TEARDOWN_TIMEOUT_S)

@@ -48,6 +48,8 @@ RANGES: dict[str, tuple[float, float]] = {
 #: The node's own parameters: name -> (default, description).
 NODE_OPTIONS: dict[str, tuple[Any, str]] = {
     "autostart": (True, "start a run as soon as a plant answers (false: wait for start_run)"),
+    "managed": (False, "read-only: a lifecycle node that comes up unconfigured (configure builds the tables, "
+                       "activate starts or resumes the run, deactivate pauses it between steps)"),
     "exit_on_done": (False, "exit the process when the run is over"),
     "lease_timeout": (0.0, "stop the run when nothing came on the lease topic for this many seconds (a sweep "
                            "manager's heartbeat; 0: no lease)"),
@@ -99,7 +101,7 @@ def declare_parameters(node: Node) -> LearnerConfig:
         d = ParameterDescriptor(description=doc)
         if name == "lease_timeout":
             d.floating_point_range = [FloatingPointRange(from_value=0.0, to_value=3600.0, step=0.0)]
-        if name == "instance":
+        if name in ("instance", "managed"):
             d.read_only = True
         declare(node, name, value, d)
     return learner_config(parameter_values(node))  # start-up check: raises ConfigError

@@ -213,7 +213,7 @@ def run_node(prog: str, args: Sequence[str], make_node: Callable[[Context], N], 
             except KeyboardInterrupt:  # interrupt mode: a signal while the node was being built
                 return 0
             if not getattr(node, "passes_parameters_on", False):
-                warn_unknown(node)
+                warn_unknown(node, args)
             executor = executor_cls(context=context)
             executor.add_node(node)
             try:

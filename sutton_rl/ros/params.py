@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
@@ -75,19 +76,138 @@ def declare(node: Node, name: str, default: Any, descriptor: ParameterDescriptor
         raise ConfigError(f"{name} = {value!r} is invalid: {allowed(default, descriptor)}{hint}") from None
 
 
-def unknown_overrides(node: Node) -> list[str]:
+def command_line_parameters(args: Sequence[str]) -> tuple[dict[str, str], list[str]]:
+    """``-p name:=value`` parameters (last wins; a ``node:`` prefix dropped) and ``--params-file`` paths."""
+    params: dict[str, str] = {}
+    files: list[str] = []
+    in_ros = False
+    items = list(args)
+    for i, a in enumerate(items):
+        if a == "--ros-args":
+            in_ros = True
+        elif a == "--":
+            in_ros = False
+        elif in_ros and i + 1 < len(items) and a in ("-p", "--param"):
+            name, sep, value = items[i + 1].partition(":=")
+            if sep:
+                params[name.rpartition(":")[2]] = value
+        elif in_ros and i + 1 < len(items) and a == "--params-file":
+            files.append(items[i + 1])
+    return params, files
+
+
+def params_file_sections(path: str) -> list[tuple[str, dict[str, Any]]]:
+    """``(node pattern, ros__parameters)`` of each section of a ROS params file; ``[]`` if unreadable.
+
+    Nested names (``plant: {gravity: ...}``) come back as ``plant.gravity``, as rcl reads them.
+    """
+    import yaml  # the ROS layer's own dependency (PyYAML), only for files given on a command line
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh)
+    except (OSError, yaml.YAMLError, UnicodeDecodeError):
+        return []
+
+    def flat(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, Mapping) else {f"{prefix}{k}": v})
+        return out
+
+    sections = []
+    for key, body in (data.items() if isinstance(data, Mapping) else ()):
+        params = body.get("ros__parameters") if isinstance(body, Mapping) else None
+        if isinstance(params, Mapping):
+            sections.append((str(key), flat(params)))
+    return sections
+
+
+def section_applies(pattern: str, fqn: str) -> bool:
+    """Whether a params file section ``pattern`` (``/**``, ``/ns/learner``, ``/**/learner``; a bare
+    ``learner`` is ``/learner``) applies to the node ``fqn``, as rcl matches it (``*`` one name, ``**`` any).
+
+    Measured against rclpy 7.1.6: for ``/ns/learner``, ``learner:`` does not apply, ``/**/learner:``,
+    ``/*/learner:`` and ``/**:`` do."""
+    pat = pattern if pattern.startswith("/") else "/" + pattern  # a bare name is the root namespace's
+    regex = "".join(".*" if part == "**" else "[^/]*" if part == "*" else re.escape(part)
+                    for part in re.split(r"(\*\*|\*)", pat))
+    return re.fullmatch(regex.replace("/.*", "(/.*)?") if "**" in pat else regex, fqn) is not None
+
+
+def command_line_fqn(args: Sequence[str], name: str) -> str:
+    """The fully qualified name a node called ``name`` gets with the remaps ``__ns:=``/``__node:=`` in ``args``."""
+    ns, items, in_ros = "/", list(args), False
+    for i, a in enumerate(items):
+        if a == "--ros-args":
+            in_ros = True
+        elif a == "--":
+            in_ros = False
+        elif in_ros and a in ("-r", "--remap") and i + 1 < len(items):
+            key, sep, value = items[i + 1].partition(":=")
+            if sep and key.rpartition(":")[2] == "__ns":
+                ns = value if value.startswith("/") else "/" + value
+            elif sep and key.rpartition(":")[2] == "__node":
+                name = value
+    return f"{ns.rstrip('/')}/{name}"
+
+
+def given_flag(args: Sequence[str], name: str, fqn: str) -> bool:
+    """Whether boolean parameter ``name`` is given true on the command line ``args`` of node ``fqn``."""
+    value = given_parameter(args, name, fqn)
+    if isinstance(value, str):
+        value = value.strip().lower() in ("true", "yes", "on")
+    return value is True
+
+
+def given_parameter(args: Sequence[str], name: str, fqn: str) -> Any:
+    """The value of parameter ``name`` on the command line ``args`` of node ``fqn``, or ``None``.
+
+    ``-p`` wins (a string, as typed); else the last ``--params-file`` section that applies.
+    """
+    params, files = command_line_parameters(args)
+    if name in params:
+        return params[name]
+    value = None
+    for path in files:
+        for pattern, values in params_file_sections(path):
+            if name in values and section_applies(pattern, fqn):
+                value = values[name]
+    return value
+
+
+def wildcard_only(args: Sequence[str], fqn: str) -> set[str]:
+    """Parameters that reach node ``fqn`` only through a wildcard section (``/**``) of a params file.
+
+    One file for a whole launch gives every node every section's values: the plant gets the
+    learner's ``alpha``, and must not warn about it.  ``-p`` and a section that names the node
+    are the user's words to this node.
+    """
+    params, files = command_line_parameters(args)
+    wild: set[str] = set()
+    named = set(params)
+    for path in files:
+        for pattern, values in params_file_sections(path):
+            if section_applies(pattern, fqn):
+                (wild if "*" in pattern else named).update(values)
+    return wild - named
+
+
+def unknown_overrides(node: Node, args: Sequence[str] = ()) -> list[str]:
     """Parameters given to ``node`` (``-p name:=value``, a params file) that it never declared.
 
     rclpy ignores such a value without a word, so a misspelt name (``-p tsk:=puddle_world``)
-    silently runs the default.
+    silently runs the default.  Those that came only through a wildcard section of a params
+    file in ``args`` (:func:`wildcard_only`) are another node's, not a mistake.
     """
     overrides = getattr(node, "_parameter_overrides", {})
-    return sorted(name for name in overrides if not node.has_parameter(name))
+    others = wildcard_only(args, node.get_fully_qualified_name()) if args else set()
+    return sorted(name for name in overrides if not node.has_parameter(name) and name not in others)
 
 
-def warn_unknown(node: Node) -> list[str]:
+def warn_unknown(node: Node, args: Sequence[str] = ()) -> list[str]:
     """Log one warning naming the parameters :func:`unknown_overrides` finds (with close matches); them."""
-    unknown = unknown_overrides(node)
+    unknown = unknown_overrides(node, args)
     if unknown:
         known = sorted(node._parameters)  # noqa: SLF001 - rclpy has no public list of the declared names
         hints = []

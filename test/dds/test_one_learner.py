@@ -20,8 +20,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
-
 from sutton_rl.processes import start, stop_all
 
 REPO_ROOT = Path(__file__).resolve().parents[2]

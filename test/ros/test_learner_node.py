@@ -259,7 +259,7 @@ def test_float64_payload_reads_serialized_arrays(data, dims):
     from rclpy.serialization import serialize_message
     from std_msgs.msg import MultiArrayDimension
 
-    from sutton_rl.ros.learner import float64_payload
+    from sutton_rl.ros.learner_outputs import float64_payload
 
     msg = Float64MultiArray(data=data)
     if dims:

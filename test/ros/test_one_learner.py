@@ -19,7 +19,7 @@ rclpy = pytest.importorskip("rclpy")
 
 from rclpy.parameter import Parameter  # noqa: E402
 
-from sutton_rl.ros import learner as learner_mod  # noqa: E402
+from sutton_rl.ros import discovery  # noqa: E402
 from sutton_rl.ros.learner import LearnerNode, Phase  # noqa: E402
 from sutton_rl.ros.plant import PlantNode  # noqa: E402
 
@@ -32,7 +32,7 @@ def _params(**kw) -> list[Parameter]:
 
 @pytest.fixture
 def ctx(monkeypatch):
-    monkeypatch.setattr(learner_mod, "OTHER_LEARNER_WAIT_S", WAIT_S)
+    monkeypatch.setattr(discovery, "OTHER_LEARNER_WAIT_S", WAIT_S)
     context = rclpy.Context()
     rclpy.init(context=context)
     yield context
@@ -95,7 +95,7 @@ def test_another_node_serving_start_run_is_named_and_the_override_runs(ctx) -> N
 def test_a_learner_that_leaves_within_the_wait_lets_the_run_go_on(ctx) -> None:
     plant, (a, b), executor = _rig(ctx, "/one_c", [{}, {"autostart": False, "node_name": "learner2"}])
     try:
-        _spin(executor, lambda: a._others_since is not None)
+        _spin(executor, lambda: a._others.since is not None)
         executor.remove_node(b)
         b.destroy_node()
         _spin(executor, lambda: a.runs_done == 1)
