@@ -6,7 +6,8 @@ leaves the previous file as it was and raises :class:`WriteFailed`, whose messag
 the path, the free bytes of its file system and what was being written.
 
 * The target's symlinks are resolved, so a link stays a link and its target is replaced.
-* An existing file's permission bits are kept; a new file gets the umask's (as ``open`` does).
+* An existing file's permission bits (and, where this user may, its owner and group) are kept;
+  a new file gets the umask's (as ``open`` does).
 * The directory is fsync'ed after the rename, so the rename itself survives a power cut.
 * The temporary file (``.NAME.<random>.part`` beside the target) is removed on any failure.
 """
@@ -27,7 +28,17 @@ PART_SUFFIX = ".part"
 
 
 class WriteFailed(OSError):
-    """A file could not be written; the previous file (if any) is unchanged.  One-line message."""
+    """A file could not be written; the previous file (if any) is unchanged.  One-line message.
+
+    ``errno`` is the cause's (``errno.ENOSPC`` for a full disk); ``str()`` is the line alone.
+    """
+
+    @classmethod
+    def of(cls, path: str | os.PathLike[str], what: str, exc: BaseException) -> WriteFailed:
+        """The failure of writing ``what`` to ``path`` because of ``exc`` (see :func:`describe_failure`)."""
+        err = cls(describe_failure(path, what, exc))
+        err.errno = getattr(exc, "errno", None)
+        return err
 
 
 def free_bytes(path: str | os.PathLike[str]) -> int | None:
@@ -47,6 +58,21 @@ def describe_failure(path: str | os.PathLike[str], what: str, exc: BaseException
     room = f"{free} bytes free" if free is not None else "free space unknown"
     reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc) or type(exc).__name__
     return f"cannot write {what} to {os.fspath(path)}: {reason} ({room}); the previous file, if any, is unchanged"
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it where Linux says it (``os.umask`` sets it:
+    another thread creating a file in that moment would get mode 0666)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    umask = os.umask(0o022)
+    os.umask(umask)
+    return umask
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -76,23 +102,24 @@ def atomic_open(path: str | os.PathLike[str], what: str, mode: str = "wb", **ope
     target = Path(os.path.realpath(os.fspath(path)))
     directory = target.parent
     try:
-        old_mode: int | None = stat.S_IMODE(os.stat(target).st_mode)
+        old: os.stat_result | None = os.stat(target)
     except FileNotFoundError:
-        old_mode = None
+        old = None
     except OSError as exc:
-        raise WriteFailed(describe_failure(target, what, exc)) from exc
+        raise WriteFailed.of(target, what, exc) from exc
     try:
         fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=PART_SUFFIX, dir=directory)
     except OSError as exc:
-        raise WriteFailed(describe_failure(target, what, exc)) from exc
+        raise WriteFailed.of(target, what, exc) from exc
     tmp = Path(tmp_name)
     try:
-        if old_mode is not None:
-            os.chmod(fd, old_mode)
+        if old is not None:
+            if (old.st_uid, old.st_gid) != (os.geteuid(), os.getegid()):
+                with contextlib.suppress(OSError):  # only root (or the group's member) may: best effort
+                    os.fchown(fd, old.st_uid, old.st_gid)
+            os.chmod(fd, stat.S_IMODE(old.st_mode))
         else:  # mkstemp makes 0600: give a new file what open() would (0666 less the umask)
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(fd, 0o666 & ~umask)
+            os.chmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, mode, **open_kw) as fh:
             fd = -1
             yield fh
@@ -101,7 +128,9 @@ def atomic_open(path: str | os.PathLike[str], what: str, mode: str = "wb", **ope
         os.replace(tmp, target)
     except OSError as exc:
         _discard(tmp, fd)
-        raise WriteFailed(describe_failure(target, what, exc)) from exc
+        if isinstance(exc, WriteFailed):  # a nested write's own line says it already
+            raise
+        raise WriteFailed.of(target, what, exc) from exc
     except BaseException:
         _discard(tmp, fd)
         raise

@@ -46,6 +46,7 @@ from sutton_rl.experiment import (
     task_bounds,
     tile_bounds,
 )
+from sutton_rl.files import atomic_write_with
 from sutton_rl_env.registry import PLANTS
 
 # The state's status codes (sutton_rl.contract), under the short name used here.
@@ -339,9 +340,13 @@ class Decision:
 
 
 def save_weights(path: str, weights: np.ndarray, cfg: LearnerConfig) -> None:
-    """Save weights and the agent config that produced them to ``path`` (.npz)."""
-    with open(path, "wb") as fh:
-        np.savez(fh, weights=weights, config=json.dumps(cfg.to_dict()))
+    """Save weights and the agent config that produced them to ``path`` (.npz), atomically.
+
+    A failed save (a full disk, a kill) leaves the previous file as it was and raises
+    :class:`sutton_rl.files.WriteFailed` (one line: the path, the free bytes, "weights").
+    """
+    config = json.dumps(cfg.to_dict())
+    atomic_write_with(path, "weights", lambda fh: np.savez(fh, weights=weights, config=config))
 
 
 def load_weights(path: str, shape: tuple[int, int]) -> np.ndarray:

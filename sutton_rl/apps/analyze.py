@@ -38,11 +38,14 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from sutton_rl.files import WriteFailed, atomic_write_text, describe_failure
 from sutton_rl.mcap.reader import Log, LogError, load_logs
 from sutton_rl.results.curves import METRICS, SweepRow, best_alpha, learning_curves, summarize, sweep_row, sweep_table
 from sutton_rl.results.model import read_results
 from sutton_rl.results.plots import draw_value_surfaces, plot_best_alpha, plot_learning_curves, plot_sweep
 
+#: Exit status when a figure, a CSV or the summary could not be written (as a node's, docs/TOPICS.md).
+EXIT_NOT_WRITTEN = 3
 #: The figures the CLI can draw, in the order it draws them.
 FIGURES = ("curves", "sweep", "best_alpha", "value")
 
@@ -87,7 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
                "sweep = mean over the first N trials against alpha, per lambda and trace kind (Figure 6); "
                "best_alpha = performance at the best alpha against lambda (Figure 7); value = learned "
                "cost-to-goal -max_a Q from the last weight snapshot (Figures 3, 4). Unreadable files are "
-               "reported and skipped; the exit status is 1 when no file could be read.",
+               "reported and skipped; the exit status is 1 when no file could be read, 3 when an output could "
+               "not be written (one line: the file, the free bytes; the previous file is kept).",
     )
     p.add_argument("logs", nargs="*", metavar="LOG", help=".mcap files or directories (searched recursively)")
     p.add_argument("--results", nargs="+", default=[], type=Path, metavar="DIR",
@@ -131,7 +135,7 @@ def completeness_lines(logs: Sequence[Log]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``sutton-rl analyze``: returns 0, or 1 when no log could be read."""
+    """``sutton-rl analyze``: returns 0, 1 when no log could be read, 3 when an output could not be written."""
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     if not args.logs and not args.results:
         print("sutton-rl analyze: give recordings (LOG...) or --results DIR...", file=sys.stderr)
@@ -151,6 +155,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not logs and not results:
         print("sutton-rl analyze: no readable log", file=sys.stderr)
         return 1
+    try:
+        return _write(args, logs, results, errors)
+    except WriteFailed as exc:  # its one line names the file, the free bytes and what
+        print(f"sutton-rl analyze: {exc}", file=sys.stderr)
+        return EXIT_NOT_WRITTEN
+    except OSError as exc:  # the --out folder itself could not be made
+        print(f"sutton-rl analyze: {describe_failure(exc.filename or args.out, 'the figures', exc)}", file=sys.stderr)
+        return EXIT_NOT_WRITTEN
+
+
+def _write(args: argparse.Namespace, logs: list[Log], results: list[SweepRow], errors: list[LogError]) -> int:
+    """Draw the figures and the summary into ``args.out``; 0 (:class:`WriteFailed` for a file not written)."""
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     metric = None if args.metric == "auto" else args.metric
@@ -172,7 +188,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     text = (summarize(logs, args.first, metric, errors) if logs else "") + "".join(f"{e}\n" for e in extra)
     if results:
         text += f"{len(results)} sweep cells read from {len(args.results)} results file(s)\n"
-    (out / "summary.txt").write_text(text, encoding="utf-8")
+    atomic_write_text(out / "summary.txt", text, "the summary")
     written.append(out / "summary.txt")
     print(text, end="")
     print(f"wrote {len(written)} files to {out}")

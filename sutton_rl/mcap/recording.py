@@ -16,7 +16,11 @@ Two properties matter more than speed:
 * **learning never stops because of the recorder** — a full disk budget or an I/O error
   (disk full) stops the recording with one clear warning and the writes become no-ops;
   nothing is raised into the learner.  Only problems found when the recording *starts*
-  (directory not writable, no free space, bad metadata) raise :class:`RecordingError`.
+  (directory not writable, no free space, bad metadata) raise :class:`RecordingError`;
+* **a full disk still closes the file** — space for the closing records is held back
+  (:mod:`sutton_rl.mcap.reserve`), a chunk that does not fit whole is cut off, and at close
+  the file gets its summary and footer: an indexed MCAP of the whole chunks it had, and one
+  line naming the trials not written (:attr:`Recording.lost_trials`).
 
 The trial arrays come from :mod:`sutton_rl.core.records`, the same builder the learner node
 uses, and are serialised by the contract's CDR codec
@@ -27,7 +31,6 @@ and to rclpy's serialiser: tested).
 from __future__ import annotations
 
 import os
-import re
 import shutil
 import time
 import warnings
@@ -41,33 +44,30 @@ import numpy as np
 
 from sutton_rl import __version__, contract
 from sutton_rl.core import records
-from sutton_rl.core.config import ConfigError
+from sutton_rl.files import free_bytes
 from sutton_rl.mcap.metadata import (
     METADATA_NAME,
     RUN_METADATA_NAME,
     QosProfile,
     base_metadata,
     contract_qos,
+    format_ranges,
     message_definition,
     normalize_type,
     qos_yaml,
     rosbag2_metadata,
     type_hash,
 )
+from sutton_rl.mcap.recording_config import BUDGET_POLICY_NAMES, DEFAULT_MIN_FREE_BYTES, RecordingConfig, sanitize_label
+from sutton_rl.mcap.recording_config import MIN_BUDGET_BYTES as MIN_BUDGET_BYTES  # re-exported
+from sutton_rl.mcap.recording_config import MIN_PART_BYTES as MIN_PART_BYTES  # re-exported
+from sutton_rl.mcap.reserve import SpaceReserve
 from sutton_rl.mcap.writer import (
-    COMPRESSIONS,
     MESSAGE_RECORD_BYTES,
     McapWriter,
     compressed_bound,
     metadata_record_bytes,
 )
-
-#: The smallest disk budget accepted: header, metadata, schemas and summary need a few KiB.
-MIN_BUDGET_BYTES = 64 * 1024
-#: The smallest rotation part.
-MIN_PART_BYTES = 16 * 1024
-#: Free space a recording needs to start, unless told otherwise.
-DEFAULT_MIN_FREE_BYTES = 1 << 20
 
 
 class RecordingError(RuntimeError):
@@ -88,73 +88,10 @@ def _check_metadata(where: str, mapping: Mapping[str, str]) -> dict[str, str]:
     return out
 
 
-# ----------------------------------------------------------------------------- config
-
-
-def sanitize_label(label: str) -> str:
-    """``label`` made safe as a file-name part (``a/b=1`` -> ``a_b_1``)."""
-    out = re.sub(r"[^A-Za-z0-9._-]+", "_", str(label)).strip("._-")
-    return out or "recording"
-
-
 def topic_name(ns: str, name: str) -> str:
     """``/<ns>/<name>`` (``/<name>`` for an empty namespace)."""
     ns = ns.strip("/")
     return f"/{ns}/{name}" if ns else f"/{name}"
-
-
-@dataclass(frozen=True)
-class RecordingConfig:
-    """Where and how a :class:`Recording` writes.
-
-    ``budget_bytes`` caps the bytes on disk of the session (None: no cap).  When a write
-    would pass it, ``on_budget`` says what happens: ``stop`` drops every later message
-    (one warning), ``rotate`` closes the file, goes on in ``<name>.<part>.mcap`` and
-    deletes the session's oldest parts so the total stays within the budget; a part holds
-    at most ``part_bytes`` (default a quarter of the budget).
-    """
-
-    directory: str
-    label: str = "recording"
-    budget_bytes: int | None = None
-    on_budget: str = "stop"
-    compression: str = "zstd"
-    part_bytes: int | None = None
-    min_free_bytes: int = DEFAULT_MIN_FREE_BYTES
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "directory", os.fspath(self.directory))
-        if not self.directory:
-            raise ConfigError("recording.directory = '' is invalid: a directory path")
-        if not isinstance(self.label, str):
-            raise ConfigError(f"recording.label = {self.label!r} is invalid: a string")
-        if self.budget_bytes is not None and (not _is_int(self.budget_bytes) or self.budget_bytes < MIN_BUDGET_BYTES):
-            raise ConfigError(f"recording.budget_bytes = {self.budget_bytes!r} is invalid: "
-                              f"null (no limit) or an integer >= {MIN_BUDGET_BYTES}")
-        if self.on_budget not in BUDGET_POLICIES:
-            raise ConfigError(f"recording.on_budget = {self.on_budget!r} is invalid: one of {sorted(BUDGET_POLICIES)}")
-        if self.compression not in COMPRESSIONS:
-            raise ConfigError(f"recording.compression = {self.compression!r} is invalid: one of {sorted(COMPRESSIONS)}")
-        if self.part_bytes is not None:
-            top = self.budget_bytes if self.budget_bytes is not None else None
-            if not _is_int(self.part_bytes) or self.part_bytes < MIN_PART_BYTES or (top is not None and self.part_bytes > top):
-                raise ConfigError(f"recording.part_bytes = {self.part_bytes!r} is invalid: null or an integer in "
-                                  f"[{MIN_PART_BYTES}, budget_bytes]")
-        if not _is_int(self.min_free_bytes) or self.min_free_bytes < 0:
-            raise ConfigError(f"recording.min_free_bytes = {self.min_free_bytes!r} is invalid: an integer >= 0")
-
-    @property
-    def file_limit(self) -> int | None:
-        """Bytes one file may hold (None: unlimited)."""
-        if self.budget_bytes is None:
-            return None
-        if self.on_budget == "rotate":
-            return self.part_bytes if self.part_bytes is not None else max(MIN_PART_BYTES, self.budget_bytes // 4)
-        return self.budget_bytes
-
-
-def _is_int(x: object) -> bool:
-    return isinstance(x, (int, np.integer)) and not isinstance(x, bool)
 
 
 def _encode(data: np.ndarray, layout: records.ArrayLayout | None = None) -> bytes:
@@ -266,6 +203,10 @@ class Recording:
         self.budget_reached = False
         self.rotations = 0
         self.failed: str | None = None
+        self._lost: set[tuple[int, int]] = set()  # (run, trial) not in the file
+        self._pending: list[tuple[int, int]] = []  # (run, trial) in the chunk not yet written
+        self._reserve: SpaceReserve | None = None
+        self._cut = False  # a failed write could not be cut back: the file stays unclosed
         self._stopped = False
         self._closed = False
         self._warned_too_big = False
@@ -309,7 +250,8 @@ class Recording:
 
     def _open_stream(self, path: Path) -> IO[bytes]:
         """Open a part for writing (a seam for tests that simulate a full disk)."""
-        return open(path, "xb")  # noqa: SIM115 (owned by this object, closed in _finish_part)
+        # Unbuffered: a write the disk cannot take is seen at once, and cut back (McapWriter.rollback).
+        return open(path, "xb", buffering=0)  # noqa: SIM115 (owned by this object, closed in _finish_part)
 
     def _open_part(self) -> None:
         self.path = self._part_path(self._part)
@@ -322,11 +264,27 @@ class Recording:
             self._writer.add_metadata(METADATA_NAME, self.metadata)
         for run in sorted(self._run_meta):  # every part describes its runs
             self._writer.add_metadata(RUN_METADATA_NAME, self._run_meta[run])
-        self._writer.end_chunk()
+        self._reserve = self._new_reserve(self.path)
+        self._commit()
+
+    def _new_reserve(self, path: Path) -> SpaceReserve:
+        """The space held for closing ``path`` (a seam for tests that simulate a full disk)."""
+        return SpaceReserve(path)
+
+    def _commit(self) -> None:
+        """End the chunk in progress, once the space its closing records need is held (``OSError`` if not)."""
+        w = self._writer
+        assert w is not None and self._reserve is not None
+        self._reserve.ensure(self._tail_bytes() + w.chunk_overhead())
+        w.end_chunk()
+        self._pending.clear()
 
     def _abandon(self) -> None:
         """Close and delete a part that could not even start."""
         fh, self._fh, self._writer = self._fh, None, None
+        if self._reserve is not None:
+            self._reserve.release()
+            self._reserve = None
         if fh is not None:
             try:
                 fh.close()
@@ -367,11 +325,17 @@ class Recording:
         new = {spec.topic: spec for spec, _ in group if spec.topic not in self._channel_ids}
         raw = w.pending_bytes + sum(MESSAGE_RECORD_BYTES + n for _, n in group) + sum(s.record_bytes() for s in new.values())
         chunk = compressed_bound(raw) + w.chunk_overhead(len(new), len(group)) if raw else 0
-        summary = w.summary_bytes() + meta_bytes + sum(s.record_bytes() + 10 for s in new.values())
+        return w.position + meta_bytes + chunk + self._tail_bytes(tuple(new.values()), meta_bytes)
+
+    def _tail_bytes(self, new: Sequence[_ChannelSpec] = (), meta_bytes: int = 0) -> int:
+        """Upper bound of what closing writes after the data: the deferred and rosbag2 records, summary, footer."""
+        w = self._writer
+        assert w is not None
+        summary = w.summary_bytes() + meta_bytes + sum(s.record_bytes() + 10 for s in new)
         rosbag2 = _ROSBAG2_FIXED + sum(self._specs[t].rosbag2_bytes() for t in self._channel_ids)
-        rosbag2 += sum(s.rosbag2_bytes() for s in new.values())
+        rosbag2 += sum(s.rosbag2_bytes() for s in new)
         header = 0 if self._part_has_meta else 2 * metadata_record_bytes(METADATA_NAME, self.metadata) + _DEFERRED_SLACK
-        return w.position + meta_bytes + chunk + summary + rosbag2 + header + 64  # + the rosbag2 metadata index
+        return summary + rosbag2 + header + 64  # + the rosbag2 metadata index
 
     def _make_room(self, size: Callable[[], int]) -> bool:
         """Apply the budget policy before a write; True if it may go ahead.
@@ -421,9 +385,36 @@ class Recording:
             self._warn(message)
 
     def _fail(self, exc: BaseException) -> None:
+        """A write failed (a full disk): cut the file back to its last whole chunk and stop recording."""
         self.failed = f"{type(exc).__name__}: {exc}"
-        self._stop(f"recording stopped: cannot write {self.path} ({self.failed}); "
-                   "later messages are not recorded (learning goes on)")
+        self._lost.update(self._pending)
+        self._pending.clear()
+        w = self._writer
+        if w is not None and not self._cut:
+            try:
+                w.rollback()
+            except OSError:
+                self._cut = True
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else self.failed
+        self._stop(f"recording stopped: cannot write {self.path}: {reason} ({free_bytes(self._dir)} bytes free); "
+                   "its whole trials until now are kept and the file is closed at the end; later messages are "
+                   "not recorded (learning goes on)")
+
+    @property
+    def lost_trials(self) -> list[tuple[int, int]]:
+        """``(run, trial)`` of the trials given to this recording that are not in its file (sorted)."""
+        return sorted(self._lost)
+
+    def lost_line(self) -> str | None:
+        """One line naming the trials not written and why (None when every trial given was written)."""
+        if not self._lost:
+            return None
+        runs: dict[int, list[int]] = {}
+        for run, trial in self._lost:
+            runs.setdefault(run, []).append(trial)
+        named = "; ".join(f"run {run} trials {format_ranges(t)}" for run, t in sorted(runs.items()))
+        why = self.failed or ("the recording budget was reached" if self.budget_reached else "the recording had stopped")
+        return f"recording {self.path}: {len(self._lost)} trials not written ({why}): {named}"
 
     # -- writing
 
@@ -458,24 +449,34 @@ class Recording:
             self._channel_ids[spec.topic] = cid
         return cid
 
-    def _write(self, items: Sequence[tuple[_ChannelSpec, bytes, int, int]], end_chunk: bool) -> bool:
-        """Write messages as one unit (all or none); False when they were dropped."""
+    def _write(self, items: Sequence[tuple[_ChannelSpec, bytes, int, int]], end_chunk: bool,
+               trial: tuple[int, int] | None = None) -> bool:
+        """Write messages as one unit (all or none); False when they were dropped.
+
+        ``trial``: the ``(run, trial)`` they belong to, counted in :attr:`lost_trials` when
+        they are not written (dropped now, or in a chunk a full disk cuts off later).
+        """
         if self._closed or self._stopped:
             self.messages_dropped += len(items)
+            self._lost.update([trial] if trial is not None else [])
             return False
         try:
             group = [(spec, len(data)) for spec, data, _, _ in items]
             if not self._make_room(lambda: self._final_size(group)):
                 self.messages_dropped += len(items)
+                self._lost.update([trial] if trial is not None else [])
                 return False
             w = self._writer
             assert w is not None
             for spec, data, log_time, publish_time in items:
                 w.add_message(self._channel(spec), log_time, data, publish_time)
             self.messages_written += len(items)
+            if trial is not None:
+                self._pending.append(trial)
             if end_chunk or w.pending_bytes >= CHUNK_BYTES:
-                w.end_chunk()
+                self._commit()
         except OSError as exc:
+            self._lost.update([trial] if trial is not None else [])
             self._fail(exc)
             return False
         return True
@@ -494,6 +495,7 @@ class Recording:
             raise ValueError(f"rows of shape {rows.shape}: a trajectory is 2-D, obs_dim + 2 >= 3 columns")
         if self._closed or self._stopped:  # skip the packing too
             self.messages_dropped += 2
+            self._lost.add((int(run), int(trial)))
             return False
         t = time.time_ns() if log_time is None else int(log_time)
         summary = _encode(records.summary_array(run, trial, steps, ret, end, clamped, plant_trial, len(overridden)))
@@ -501,7 +503,7 @@ class Recording:
                        records.trajectory_layout(rows.shape[0], rows.shape[1] - 2, len(overridden)))
         s_spec = self._spec(topic_name(ns, contract.TRIAL_SUMMARY), contract.TOPICS[contract.TRIAL_SUMMARY].type, None)
         t_spec = self._spec(topic_name(ns, contract.TRIAL_TRAJECTORY), contract.TOPICS[contract.TRIAL_TRAJECTORY].type, None)
-        return self._write([(s_spec, summary, t, t), (t_spec, traj, t, t)], end_chunk=True)
+        return self._write([(s_spec, summary, t, t), (t_spec, traj, t, t)], end_chunk=True, trial=(int(run), int(trial)))
 
     def write_weights(self, run: int, trial: int, weights: np.ndarray, ns: str = "",
                       log_time: int | None = None) -> bool:
@@ -519,18 +521,20 @@ class Recording:
 
     def write_raw(self, topic: str, type_name: str, cdr_bytes: bytes, log_time: int,
                   publish_time: int | None = None, *, qos: Sequence[QosProfile] | None = None,
-                  end_chunk: bool = False) -> bool:
+                  end_chunk: bool = False, trial: tuple[int, int] | None = None) -> bool:
         """Write serialized bytes as received (graph mode); the channel is registered on first use.
 
         ``qos`` are the publishers' offered profiles (default: the contract's, if the
         topic's base name is one of docs/TOPICS.md).  ``end_chunk`` closes the chunk after
         the message (the recorder node does so at the end of each trial); a chunk is also
-        closed when it reaches :data:`CHUNK_BYTES`.
+        closed when it reaches :data:`CHUNK_BYTES`.  ``trial``: the ``(run, trial)`` of a trial
+        summary, named in :attr:`lost_trials` if it is not written.
         """
         topic = topic if topic.startswith("/") else "/" + topic
         spec = self._spec(topic, type_name, qos)
         t = int(log_time)
-        return self._write([(spec, bytes(cdr_bytes), t, t if publish_time is None else int(publish_time))], end_chunk)
+        return self._write([(spec, bytes(cdr_bytes), t, t if publish_time is None else int(publish_time))], end_chunk,
+                           trial)
 
     def write_run_metadata(self, run: int, mapping: Mapping[str, str]) -> bool:
         """Write a ``sutton_rl.run`` metadata record: ``mapping`` plus ``run``.
@@ -547,7 +551,7 @@ class Recording:
             assert self._writer is not None
             self._run_meta[int(run)] = meta
             self._writer.add_metadata(RUN_METADATA_NAME, meta)
-            self._writer.end_chunk()  # flushes to the OS
+            self._commit()  # flushes to the OS
         except OSError as exc:
             self._fail(exc)
             return False
@@ -572,7 +576,7 @@ class Recording:
             assert self._writer is not None
             self._writer.add_metadata(METADATA_NAME, self.metadata)
             self._part_has_meta = True
-            self._writer.end_chunk()
+            self._commit()
         except OSError as exc:
             self._fail(exc)
             return False
@@ -583,7 +587,7 @@ class Recording:
         if self._closed or self._stopped or self._writer is None:
             return
         try:
-            self._writer.end_chunk()
+            self._commit()
         except OSError as exc:
             self._fail(exc)
 
@@ -600,13 +604,24 @@ class Recording:
         return rosbag2_metadata(self.path.name, topics, start, duration, w.message_count)
 
     def _finish_part(self) -> None:
-        """Write the rosbag2 record, summary and footer of the current part and close it."""
+        """Write the rosbag2 record, summary and footer of the current part and close it.
+
+        After a failed write too: the file was cut back to its last whole chunk, and the
+        reserve, released first, holds room for what follows.
+        """
         fh, writer = self._fh, self._writer
         if fh is None or writer is None:
             return
         if self.failed is None:
             try:
-                writer.end_chunk()
+                self._commit()  # the chunk in progress is data: written while the reserve is held
+            except OSError as exc:
+                self._fail(exc)
+        if self._reserve is not None:
+            self._reserve.release()
+            self._reserve = None
+        if not self._cut:
+            try:
                 if not self._part_has_meta:  # deferred and never completed: what is known
                     writer.add_metadata(METADATA_NAME, self.metadata)
                     self._part_has_meta = True
@@ -614,6 +629,8 @@ class Recording:
                 writer.finish()
             except OSError as exc:
                 self._fail(exc)
+                self._warn(f"cannot close {self.path} ({self.failed}): its whole chunks are kept without a "
+                           f"summary; 'sutton-rl recover {self.path}' makes it readable by stock readers")
         try:
             fh.close()
         except OSError as exc:
@@ -633,6 +650,9 @@ class Recording:
             return
         self._closed = True
         self._finish_part()
+        line = self.lost_line()
+        if line is not None and self.failed is not None:  # a budget stop said so already
+            self._warn(line)
 
     def __enter__(self) -> Recording:
         return self
@@ -650,3 +670,4 @@ BUDGET_POLICIES: dict[str, Callable[[Recording, Callable[[], int]], bool]] = {
     "stop": Recording._stop_at_budget,
     "rotate": Recording._rotate,
 }
+assert tuple(BUDGET_POLICIES) == BUDGET_POLICY_NAMES

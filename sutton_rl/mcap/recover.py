@@ -38,6 +38,7 @@ from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 
 from sutton_rl import __version__, contract
+from sutton_rl.files import WriteFailed, atomic_open
 from sutton_rl.mcap.completeness import StepLedger
 from sutton_rl.mcap.metadata import (
     METADATA_NAME,
@@ -223,11 +224,10 @@ def recover(source: str | os.PathLike[str], output: str | os.PathLike[str] | Non
     mv = memoryview(data)
     _, pos, end = framing[0]
     header = Header.read(_stream(mv[pos + 9: end]))
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     skipped = 0
     notes: list[str] = []
     try:
-        with open(tmp, "xb") as fh:
+        with atomic_open(out, "the recovered recording") as fh:
             w = McapWriter(fh, header.profile, f"{header.library} (recovered by sutton_rl {__version__})", "zstd")
             copier = _Copier(w)
             for op, pos, end in framing[1:]:
@@ -272,15 +272,8 @@ def recover(source: str | os.PathLike[str], output: str | os.PathLike[str] | Non
             w.add_metadata("rosbag2", _rosbag2_record(copier, out.name))
             w.finish()
             messages, chunks = w.message_count, w.chunk_count
-        os.replace(tmp, out)
-    except BaseException as exc:
-        try:
-            os.remove(tmp)
-        except OSError:
-            pass
-        if isinstance(exc, OSError):
-            raise RecoverError(f"cannot write {out}: {exc.strerror or exc}") from None
-        raise
+    except WriteFailed as exc:  # one line: the path, the free bytes; nothing is left behind
+        raise RecoverError(str(exc)) from None
     return Recovered(src, out, messages, chunks, copier.summaries, skipped, copier.orphans, state.truncated,
                      tuple(notes))
 

@@ -111,10 +111,57 @@ class McapWriter:
         self._c_min = 0
         self._c_max = 0
         self._emit(MAGIC + _record(_OP_HEADER, _s(profile) + _s(library)))
+        self._good = self._state()
 
     def _emit(self, data: bytes) -> None:
-        self._fh.write(data)
+        view = memoryview(data)
+        while view:  # an unbuffered file may take part of it (a disk filling up), then raise
+            n = self._fh.write(view)
+            if n is None:
+                raise BlockingIOError("the MCAP file is non-blocking and took nothing")
+            view = view[n:]
         self.position += len(data)
+
+    # -- the last whole state (see rollback)
+
+    def _state(self) -> tuple:
+        return (self.position, len(self._schemas), len(self._channels), len(self._chunk_indexes),
+                len(self._metadata_indexes), self._summary_len, dict(self._counts), self.message_count,
+                self.chunk_count, self.metadata_count, self.t_min, self.t_max)
+
+    @property
+    def committed(self) -> int:
+        """Bytes of the file up to the end of the last chunk (or metadata) written whole."""
+        return self._good[0]
+
+    @property
+    def schemas_registered(self) -> int:
+        """Schemas registered (ids ``1..n`` in the order of registration)."""
+        return len(self._schemas)
+
+    @property
+    def channels_registered(self) -> int:
+        """Channels registered (ids ``1..n`` in the order of registration)."""
+        return len(self._channels)
+
+    def rollback(self) -> None:
+        """Forget everything since the last :meth:`end_chunk` that returned, and cut the file back to it.
+
+        After a failed write (a full disk): the open chunk, a half-written chunk or metadata
+        record and their indexes are gone, so :meth:`finish` writes a summary of whole chunks
+        only.  Schemas and channels registered since are forgotten too (their records were in
+        the lost chunk).  The file must be seekable; ``OSError`` if it cannot be cut.
+        """
+        (pos, n_schemas, n_channels, n_chunks, n_meta, self._summary_len, counts, self.message_count,
+         self.chunk_count, self.metadata_count, self.t_min, self.t_max) = self._good
+        self._fh.truncate(pos)
+        self._fh.seek(pos)
+        self.position = pos
+        del self._schemas[n_schemas:], self._channels[n_channels:]
+        del self._chunk_indexes[n_chunks:], self._metadata_indexes[n_meta:]
+        self._counts = dict(counts)
+        self._chunk = bytearray()
+        self._index = {}
 
     # -- sizes
 
@@ -169,7 +216,7 @@ class McapWriter:
 
     def channel_count(self, channel_id: int) -> int:
         """Messages written on a channel."""
-        return self._counts[channel_id]
+        return self._counts.get(channel_id, 0)
 
     def add_metadata(self, name: str, mapping: Mapping[str, str]) -> None:
         rec = _record(_OP_METADATA, _s(name) + _map(mapping))
@@ -203,13 +250,14 @@ class McapWriter:
                 _OP_CHUNK_INDEX,
                 _QQ.pack(self._c_min, self._c_max) + _QQ.pack(start, len(chunk_rec)) + _U32.pack(len(off_map))
                 + off_map + _Q.pack(mi_len) + _s(self._compression) + _QQ.pack(len(comp), len(raw)))
+            self._emit(b"".join(parts))  # first: a failed write leaves no index of it
             self._chunk_indexes.append(index)
             self._summary_len += len(index)
-            self._emit(b"".join(parts))
             self.chunk_count += 1
             self._chunk = bytearray()
             self._index = {}
         self._fh.flush()
+        self._good = self._state()
 
     def finish(self) -> None:
         """End the chunk, write data end, the summary and the footer (the file stays open)."""

@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ import numpy as np
 
 from sutton_rl import __version__
 from sutton_rl.core.records import DIVERGED, GOAL, TRUNCATED
+from sutton_rl.files import atomic_open, atomic_write_text
 from sutton_rl.sweep.execute import SweepRun
 from sutton_rl.sweep.plan import Cell, RunOutcome
 from sutton_rl.sweep.spec import CAPPED_POLICIES, ERROR_MEASURES, MEASURES, SweepConfig, SweepError
@@ -187,7 +187,11 @@ def _clean(x: Any) -> Any:
 
 def write_results(directory: str | Path, sweep: SweepConfig, results: Sequence[CellResult],
                   best: Sequence[BestAlpha], run_info: SweepRun | None = None) -> dict[str, Path]:
-    """Write ``results.csv`` (one row per cell), ``best_alpha.csv`` and ``results.json``."""
+    """Write ``results.csv`` (one row per cell), ``best_alpha.csv`` and ``results.json``.
+
+    Each atomically (:mod:`sutton_rl.files`): a full disk raises :class:`~sutton_rl.files.WriteFailed`
+    (one line) and leaves that file as it was.
+    """
     import csv
 
     d = Path(directory)
@@ -195,13 +199,13 @@ def write_results(directory: str | Path, sweep: SweepConfig, results: Sequence[C
     cols = ["key", "task", "trace", "lam", "alpha", "measure", "first_n", "runs", "mean", "sem", "capped",
             "capped_all", "measured_trials", "diverged", "goal_trials"]
     paths = {"results_csv": d / "results.csv", "best_csv": d / "best_alpha.csv", "results_json": d / "results.json"}
-    with open(paths["results_csv"], "w", newline="", encoding="utf-8") as fh:
+    with atomic_open(paths["results_csv"], "the sweep's results", "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(cols + ["status"])
         for r in results:
             w.writerow([getattr(r, k) for k in cols] + [r.status])
     bcols = [f.name for f in dataclasses.fields(BestAlpha)]
-    with open(paths["best_csv"], "w", newline="", encoding="utf-8") as fh:
+    with atomic_open(paths["best_csv"], "the sweep's best alphas", "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(bcols)
         for b in best:
@@ -223,9 +227,7 @@ def write_results(directory: str | Path, sweep: SweepConfig, results: Sequence[C
     if run_info is not None:
         doc["execution"] = {k: getattr(run_info, k) for k in (
             "resumed_runs", "new_runs", "discarded_runs", "stale_lines", "torn_lines", "agent_steps", "wall_s")}
-    tmp = paths["results_json"].with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_clean(doc), indent=1), encoding="utf-8")
-    os.replace(tmp, paths["results_json"])
+    atomic_write_text(paths["results_json"], json.dumps(_clean(doc), indent=1), "the sweep's results")
     return paths
 
 

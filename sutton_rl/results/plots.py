@@ -29,6 +29,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 
+from sutton_rl.files import atomic_open
 from sutton_rl.mcap.reader import Log
 from sutton_rl.results.curves import (
     METRICS,
@@ -49,7 +50,7 @@ from sutton_rl.results.model import BestAlpha
 
 def _write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="", encoding="utf-8") as fh:
+    with atomic_open(path, "a figure's numbers", "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(header)
         for row in rows:
@@ -65,7 +66,8 @@ def _save(fig: Figure, out: Path, stem: str) -> list[Path]:
         p = out / f"{stem}.{ext}"
         # Large multi-panel figures get fewer dots per inch: the same pixels, a smaller file.
         dpi = (150 if fig.get_figwidth() <= 9 else 110) if ext == "png" else None
-        fig.savefig(p, dpi=dpi)
+        with atomic_open(p, "a figure", "wb") as fh:  # a full disk leaves the previous figure
+            fig.savefig(fh, format=ext, dpi=dpi)
         paths.append(p)
     return paths
 

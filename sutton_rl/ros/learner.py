@@ -84,7 +84,7 @@ from sutton_rl.learner import (
     parameter_defaults,
     save_weights,
 )
-from sutton_rl.ros.main import FLUSH_TIMEOUT_S, TEARDOWN_TIMEOUT_S
+from sutton_rl.ros.main import FLUSH_TIMEOUT_S, TEARDOWN_TIMEOUT_S, output_not_written
 from sutton_rl.ros.params import check_command_line, declare
 from sutton_rl.ros.qos import LATCHED_QOS, STEP_QOS, TRIAL_QOS, profile
 
@@ -328,8 +328,8 @@ class LearnerNode(Node):
         if self.config.weights_out:
             try:
                 save_weights(self.config.weights_out, w, self.config)
-            except OSError as exc:
-                self.get_logger().error(f"cannot save weights to {self.config.weights_out!r}: {exc}")
+            except OSError as exc:  # WriteFailed: one line (path, free bytes, what); the exit status is 3
+                output_not_written(self, str(exc))
         if self.context.ok():  # after a signal rosout is gone
             self.get_logger().info(f"run {self.config.run} done: {learner.trials_done} trials")
         self.phase = Phase.IDLE

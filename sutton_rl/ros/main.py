@@ -25,8 +25,12 @@ A signal during 2-4 is recorded and changes nothing (``ros2 launch`` escalates t
 SIGTERM and SIGKILL by itself if a node takes too long).  Exit status: 0 after a signal
 or when the node is ``done``; 2 when the node cannot be built with its parameters (one
 line on stderr, no traceback); 1 when ``finish`` failed (its reason is logged) or a
-bounded end took too long (``Timeout (…)!`` and the stacks on stderr, see below); -14 when
-the process outlived its bound after :func:`run_node` returned.
+bounded end took too long (``Timeout (…)!`` and the stacks on stderr, see below); 3
+(:data:`EXIT_OUTPUT_FAILED`) when the node could not write an output it was asked for (the
+learner's ``weights_out`` on a full disk, a recording that lost trials): it said so in one
+error line (:func:`output_not_written`: the path, the free bytes, what) and went on, and
+the previous file, if any, is as it was; -14 when the process outlived its bound after
+:func:`run_node` returned.
 
 The ordered end can hang in the middleware: a fresh clone's ``make test`` saw a learner
 that had said ``run 0 done`` and saved its weights stay up until the test SIGKILLed it 15
@@ -82,6 +86,12 @@ FLUSH_TIMEOUT_S = 2.5
 #: docstring).  A learner's end then takes at most 7.5 s, under ``ros2 launch``'s 10 s from
 #: SIGINT to SIGKILL, unless the exit itself hangs.
 TEARDOWN_TIMEOUT_S = 5.0
+
+#: Exit status of a node program that could not write an output it was asked for
+#: (:func:`output_not_written`); documented in docs/TOPICS.md, "Ending a node".
+EXIT_OUTPUT_FAILED = 3
+#: The node attribute listing the outputs it could not write (one line each).
+_NOT_WRITTEN = "outputs_not_written"
 
 #: The signals a node program ends on.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -163,6 +173,19 @@ def spin_until_stopped(node: N, executor: Any, stop: StopRequest | None = None, 
         pass  # the context was shut down by someone else: the same ordered end follows
 
 
+def output_not_written(node: Node, line: str, *, log: bool = True) -> None:
+    """Say in one error line that ``node`` could not write an output; its program then exits
+    with :data:`EXIT_OUTPUT_FAILED` (unless it fails worse).  The node goes on.  ``log=False``:
+    the line was said already (the recorder's recording warns by itself)."""
+    failures = getattr(node, _NOT_WRITTEN, None)
+    if failures is None:
+        failures = []
+        setattr(node, _NOT_WRITTEN, failures)
+    failures.append(line)
+    if log:
+        node.get_logger().error(line)
+
+
 def run_node(prog: str, args: Sequence[str], make_node: Callable[[Context], N], executor_cls: Callable[..., Any], *,
              spin: Callable[[N, Any, float], None] = spin_once,
              done: Callable[[N], bool] | None = None,
@@ -230,7 +253,6 @@ def run_node(prog: str, args: Sequence[str], make_node: Callable[[Context], N], 
                     status = 1
             if not stop.requested and status == 0 and status_fn is not None:
                 status = status_fn(node)
-            return status
         finally:
             if executor is not None:
                 executor.shutdown()
@@ -239,6 +261,10 @@ def run_node(prog: str, args: Sequence[str], make_node: Callable[[Context], N], 
             context.try_shutdown()
             if watchdog is not None:
                 watchdog.exit_next()
+    # After destroy_node: a recorder's file is written there.
+    if status == 0 and getattr(node, _NOT_WRITTEN, None):
+        status = EXIT_OUTPUT_FAILED
+    return status
 
 
 class _Watchdog:

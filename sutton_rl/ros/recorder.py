@@ -32,6 +32,10 @@ Recording` (docs/RECORDING.md).  It is a process of its own, off the learner's h
   per run (a warning naming the trials when some are missing).  A loss is counted, never silent.
 * SIGINT / SIGTERM: the recorder first takes every message still queued on its subscriptions
   (:meth:`RecorderNode.drain`), then closes the file cleanly (summary, statistics, footer).
+* A full disk (docs/RECORDING.md): the recording stops with one warning, learning goes on, and
+  at close the file still gets its summary and footer (an indexed MCAP of the whole trials it
+  had: space for them is held back from the start, :mod:`sutton_rl.mcap.reserve`); one line
+  names the trials not written, and the program exits with status 3 (``sutton_rl.ros.main``).
 * It never blocks the pair: every subscription is keep-last (a reliable publisher with a
   keep-last history never waits for a slow reader; it drops its oldest sample instead, which
   the counts above then show).
@@ -72,6 +76,7 @@ from sutton_rl.mcap.metadata import (
 )
 from sutton_rl.mcap.recording import BUDGET_POLICIES, Recording, RecordingConfig, RecordingError
 from sutton_rl.ros import qos
+from sutton_rl.ros.main import output_not_written
 from sutton_rl.ros.params import check_command_line, declare
 
 DEFAULT_TOPICS = contract.STEP_TOPICS + contract.TRIAL_TOPICS
@@ -295,8 +300,10 @@ class RecorderNode(Node):
         for n in range(1, DRAIN_MAX + 1):
             recv = int(info.get("received_timestamp") or 0) or time.time_ns()
             src = int(info.get("source_timestamp") or 0) or recv
+            trial = _trial_key(data) if summary else None  # named in the recording's lost trials if not written
             try:
-                written = self.recording.write_raw(topic, type_name, data, recv, src, qos=offered_qos, end_chunk=end)
+                written = self.recording.write_raw(topic, type_name, data, recv, src, qos=offered_qos, end_chunk=end,
+                                                   trial=trial)
             except ValueError as exc:  # a type the recording cannot describe: log, keep going
                 self.get_logger().error(f"topic {topic}: not recorded: {exc}")
                 return
@@ -452,10 +459,21 @@ class RecorderNode(Node):
             self.get_logger().warning(f"{self.steps.unkeyed} per-step messages had no (trial, step) key: recorded, "
                                       "not counted")
         self.recording.close()
+        if self.recording.failed is not None:  # the disk failed it: the file is closed, and says it lost trials
+            output_not_written(self, self.recording.lost_line() or f"recording {self.recording.path}: "
+                               f"{self.recording.failed}", log=False)
 
     def destroy_node(self) -> None:
         self.close()
         super().destroy_node()
+
+
+def _trial_key(data: bytes) -> tuple[int, int] | None:
+    """``(run, trial)`` of a serialized trial summary, or None if it has none."""
+    try:
+        return contract.trial_key(contract.multiarray_data(data))
+    except ValueError:
+        return None
 
 
 def _usage() -> str:

@@ -24,7 +24,7 @@ What runs where:
   keeps :attr:`RayBackend.slots` tasks in flight and journals each batch as it finishes,
   after checking that every outcome carries its cell's fingerprint and that the node runs
   this manager's versions; it writes a recorded cell's files into the recording directory
-  (each written under a ``.part`` name, then renamed) before the cell is journaled.  A cell
+  (each atomically, :mod:`sutton_rl.files`: a ``.part`` file renamed) before the cell is journaled.  A cell
   the journal does not hold complete is run again and its old files replaced, as in local
   fast mode, so a manager killed even by SIGKILL resumes exactly.
 * **Ray** schedules the tasks on the cluster's cores and retries a task whose worker
@@ -59,6 +59,7 @@ from pathlib import Path
 from typing import Any
 
 from sutton_rl import __version__, contract
+from sutton_rl.files import PART_SUFFIX, WriteFailed, atomic_write_bytes
 from sutton_rl.sweep.fast import FastBackend, recording_files
 from sutton_rl.sweep.plan import Cell, RunOutcome
 from sutton_rl.sweep.spec import SweepError
@@ -68,7 +69,7 @@ EXTRA = 'pip install "sutton_rl[ray]"'
 #: ``--ray`` with no address: a Ray instance started on this machine for the sweep.
 LOCAL = "local"
 #: Suffix of a recording file while the manager writes it (renamed when complete).
-PART = ".part"
+PART = PART_SUFFIX
 #: A task's scratch directory on its node: ``sutton_rl-ray-<pid>-<random>``.
 SCRATCH_PREFIX = "sutton_rl-ray-"
 
@@ -571,13 +572,10 @@ class RayBackend:
                 stale.unlink()  # an interrupted attempt at this cell: its trials are recorded again
                 self.deleted_files.append(stale)
             for name, data in parts:
-                final = self.recordings / Path(name).name
-                tmp = final.with_name(final.name + PART)
-                with open(tmp, "wb") as fh:
-                    fh.write(data)
-                    fh.flush()
-                    os.fsync(fh.fileno())
-                os.replace(tmp, final)
+                try:  # atomic: a manager killed or a disk full here leaves no half file (the cell is redone)
+                    atomic_write_bytes(self.recordings / Path(name).name, data, f"the recording of {key}")
+                except WriteFailed as exc:
+                    raise SweepError(str(exc)) from None
 
     def run_batch(self, cells: Sequence[Cell], run_indices: Sequence[int]) -> list[RunOutcome]:
         """One batch, waited for (the plain :class:`~sutton_rl.sweep.execute.Backend` call)."""

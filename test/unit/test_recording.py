@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import errno
 import json
 import os
 import re
@@ -398,48 +397,7 @@ def test_budget_rotate_keeps_the_newest_parts_within_budget(tmp_path):
     assert trials == list(range(n - len(trials), n))  # the newest trials, contiguous
 
 
-class _FullDisk:
-    """A file that fails with ENOSPC once ``limit`` bytes were written."""
-
-    def __init__(self, fh, limit: int) -> None:
-        self._fh, self._left = fh, limit
-
-    def write(self, data: bytes) -> int:
-        if len(data) > self._left:
-            raise OSError(errno.ENOSPC, "No space left on device")
-        self._left -= len(data)
-        return self._fh.write(data)
-
-    def flush(self) -> None:
-        self._fh.flush()
-
-    def close(self) -> None:
-        self._fh.close()
-
-
-def test_disk_full_mid_run_stops_cleanly(tmp_path):
-    class Small(Recording):
-        def _open_stream(self, path):
-            return _FullDisk(super()._open_stream(path), 40_000)
-
-    warned: list[str] = []
-    rng = np.random.default_rng(4)
-    rec = Small(tmp_path, "full", {}, warn=warned.append)
-    ok = [rec.write_trial(0, k, 100, -100.0, 1, _rows(rng, 100)) for k in range(30)]
-    rec.close()
-    rec.close()  # idempotent
-    assert rec.failed is not None and "No space left" in rec.failed
-    assert len(warned) == 1 and "learning goes on" in warned[0]
-    first_bad = ok.index(False)
-    assert first_bad > 0 and not any(ok[first_bad:])
-    n = 0
-    with open(rec.path, "rb") as fh:  # every trial written before the error is there
-        try:
-            for _, ch, _ in NonSeekingReader(fh).iter_messages(log_time_order=False):
-                n += ch.topic == "/trial_summary"
-        except McapError:
-            pass
-    assert n == first_bad
+# A full disk mid-recording: test/unit/test_recording_full_disk.py.
 
 
 # ----------------------------------------------------------------------------- metadata
