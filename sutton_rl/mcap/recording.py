@@ -402,7 +402,8 @@ class Recording:
 
     @property
     def lost_trials(self) -> list[tuple[int, int]]:
-        """``(run, trial)`` of the trials given to this recording that are not in its file (sorted)."""
+        """``(run, trial)`` of the trials given to this recording not wholly in its file (a trial
+        message dropped or cut off), sorted."""
         return sorted(self._lost)
 
     def lost_line(self) -> str | None:
@@ -528,7 +529,7 @@ class Recording:
         topic's base name is one of docs/TOPICS.md).  ``end_chunk`` closes the chunk after
         the message (the recorder node does so at the end of each trial); a chunk is also
         closed when it reaches :data:`CHUNK_BYTES`.  ``trial``: the ``(run, trial)`` of a trial
-        summary, named in :attr:`lost_trials` if it is not written.
+        summary or trajectory, named in :attr:`lost_trials` if it is not written.
         """
         topic = topic if topic.startswith("/") else "/" + topic
         spec = self._spec(topic, type_name, qos)

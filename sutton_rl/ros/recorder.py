@@ -300,7 +300,8 @@ class RecorderNode(Node):
         for n in range(1, DRAIN_MAX + 1):
             recv = int(info.get("received_timestamp") or 0) or time.time_ns()
             src = int(info.get("source_timestamp") or 0) or recv
-            trial = _trial_key(data) if summary else None  # named in the recording's lost trials if not written
+            # A trial whose summary or trajectory is not written is named in the recording's lost trials.
+            trial = _trial_key(data) if summary or topic == self._trajectory_topic else None
             try:
                 written = self.recording.write_raw(topic, type_name, data, recv, src, qos=offered_qos, end_chunk=end,
                                                    trial=trial)
@@ -469,7 +470,7 @@ class RecorderNode(Node):
 
 
 def _trial_key(data: bytes) -> tuple[int, int] | None:
-    """``(run, trial)`` of a serialized trial summary, or None if it has none."""
+    """``(run, trial)`` of a serialized trial summary or trajectory, or None if it has none."""
     try:
         return contract.trial_key(contract.multiarray_data(data))
     except ValueError:

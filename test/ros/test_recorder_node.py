@@ -334,3 +334,59 @@ def test_the_whole_run_line_is_said_once_per_announce_and_bad_keys_are_ignored(t
         rec.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
+
+
+@pytest.mark.requires_ros
+def test_a_recorder_whose_disk_fills_closes_an_indexed_file_and_names_the_lost_trials(tmp_path):
+    """Issue 18, item 6: the recorder node on a tmpfs that fills mid-run (skipped where mounting is refused)."""
+    import rclpy
+    from mcap.reader import SeekingReader
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rosbags.highlevel import AnyReader
+    from small_disk import fill, small_tmpfs
+
+    from sutton_rl.mcap.reserve import reserve_path
+    from sutton_rl.ros.recorder import RecorderNode
+
+    n = contract.TRIAL_DEPTH
+    cfg = {"task": "mountain_car", "max_steps": 500, "agent": {"alpha": 0.5}, "trials": n, "seed": 1, "run": 0,
+           **VERSION}
+    with small_tmpfs(tmp_path / "disk", 4 << 20) as disk:
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx)
+        try:
+            rec = RecorderNode(context=ctx, namespace="/full1", parameter_overrides=[
+                Parameter("directory", value=str(disk / "rec")), Parameter("label", value="full"),
+                Parameter("topics", value=[contract.TRIAL_SUMMARY, contract.TRIAL_TRAJECTORY])])
+            warned: list[str] = []
+            rec.recording._warn = warned.append
+            fill(disk, leave=6000)  # another writer takes the disk: a few trials still fit
+            stub = _run_pair_stub(ctx, "/full1", cfg, range(n))
+            ex = SingleThreadedExecutor(context=ctx)
+            ex.add_node(rec)
+            deadline = time.monotonic() + 30
+            while rec.recording.messages_written + rec.recording.messages_dropped < 2 * n:
+                ex.spin_once(timeout_sec=0.05)
+                assert time.monotonic() < deadline, "the trials did not arrive"
+            path = rec.recording.path
+            ex.shutdown()
+            rec.destroy_node()
+            stub.destroy_node()
+        finally:
+            rclpy.shutdown(context=ctx)
+        assert rec.recording.failed is not None and "No space left" in rec.recording.failed
+        assert rec.outputs_not_written == [warned[-1]]  # the program's exit status is 3
+        lost = {t for _, t in rec.recording.lost_trials}
+        assert lost and warned[-1].startswith(f"recording {path}: {len(lost)} trials not written")
+        assert "bytes free" in warned[0], warned
+        assert not reserve_path(path).exists()
+        with open(path, "rb") as fh:  # closed and indexed: no recover needed
+            reader = SeekingReader(fh)
+            assert reader.get_summary().chunk_indexes
+        with AnyReader([path]) as bag:
+            got: dict[str, set[int]] = {}
+            for c, _, raw in bag.messages():
+                got.setdefault(c.topic.rsplit("/", 1)[-1], set()).add(int(bag.deserialize(raw, c.msgtype).data[1]))
+        whole = got[contract.TRIAL_SUMMARY] & got.get(contract.TRIAL_TRAJECTORY, set())
+        assert whole and whole.isdisjoint(lost) and whole | lost == set(range(n))  # every trial whole or named
