@@ -414,7 +414,8 @@ class Recording:
         for run, trial in self._lost:
             runs.setdefault(run, []).append(trial)
         named = "; ".join(f"run {run} trials {format_ranges(t)}" for run, t in sorted(runs.items()))
-        why = self.failed or ("the recording budget was reached" if self.budget_reached else "the recording had stopped")
+        why = self.failed or ("the recording budget was reached" if self.budget_reached
+                              else "the recording had stopped")
         return f"recording {self.path}: {len(self._lost)} trials not written ({why}): {named}"
 
     # -- writing
@@ -504,7 +505,8 @@ class Recording:
                        records.trajectory_layout(rows.shape[0], rows.shape[1] - 2, len(overridden)))
         s_spec = self._spec(topic_name(ns, contract.TRIAL_SUMMARY), contract.TOPICS[contract.TRIAL_SUMMARY].type, None)
         t_spec = self._spec(topic_name(ns, contract.TRIAL_TRAJECTORY), contract.TOPICS[contract.TRIAL_TRAJECTORY].type, None)
-        return self._write([(s_spec, summary, t, t), (t_spec, traj, t, t)], end_chunk=True, trial=(int(run), int(trial)))
+        return self._write([(s_spec, summary, t, t), (t_spec, traj, t, t)], end_chunk=True,
+                           trial=(int(run), int(trial)))
 
     def write_weights(self, run: int, trial: int, weights: np.ndarray, ns: str = "",
                       log_time: int | None = None) -> bool:

@@ -61,7 +61,8 @@ class RecordingConfig:
             raise ConfigError(f"recording.budget_bytes = {self.budget_bytes!r} is invalid: "
                               f"null (no limit) or an integer >= {MIN_BUDGET_BYTES}")
         if self.on_budget not in BUDGET_POLICY_NAMES:
-            raise ConfigError(f"recording.on_budget = {self.on_budget!r} is invalid: one of {sorted(BUDGET_POLICY_NAMES)}")
+            raise ConfigError(f"recording.on_budget = {self.on_budget!r} is invalid: "
+                              f"one of {sorted(BUDGET_POLICY_NAMES)}")
         if self.compression not in COMPRESSIONS:
             raise ConfigError(f"recording.compression = {self.compression!r} is invalid: one of {sorted(COMPRESSIONS)}")
         if self.part_bytes is not None:
