@@ -53,7 +53,7 @@ def pong_rate(pairs: int, warmup: float, window: float) -> float:
     from std_msgs.msg import Float64MultiArray
 
     from sutton_rl.processes import start, stop_all
-    from sutton_rl.ros.learner import TRIAL_QOS
+    from sutton_rl.ros.qos import TRIAL_QOS
 
     me = str(ROOT / "benchmarks" / "bench_topics.py")
     ctx = rclpy.Context()

@@ -34,8 +34,8 @@ def _pong_plant() -> None:
     from rclpy.experimental import EventsExecutor
     from std_msgs.msg import Float64MultiArray, Int64MultiArray
 
-    from sutton_rl.ros.learner import STEP_QOS
     from sutton_rl.ros.main import spin_until_stopped
+    from sutton_rl.ros.qos import STEP_QOS
 
     rclpy.init()
     node = rclpy.create_node("pong_plant")
@@ -62,8 +62,8 @@ def _pong_agent() -> None:
     from rclpy.experimental import EventsExecutor
     from std_msgs.msg import Float64MultiArray, Int64MultiArray
 
-    from sutton_rl.ros.learner import STEP_QOS, TRIAL_QOS
     from sutton_rl.ros.main import spin_until_stopped
+    from sutton_rl.ros.qos import STEP_QOS, TRIAL_QOS
 
     rclpy.init()
     node = rclpy.create_node("pong_agent")
@@ -102,7 +102,7 @@ def _measure(commands: list[list[str]], warmup: float, window: float) -> float:
     from std_msgs.msg import Float64MultiArray
 
     from sutton_rl.processes import start, stop_all
-    from sutton_rl.ros.learner import TRIAL_QOS
+    from sutton_rl.ros.qos import TRIAL_QOS
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx)

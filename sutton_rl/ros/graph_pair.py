@@ -31,8 +31,9 @@ from std_srvs.srv import Trigger
 from sutton_rl.core.records import ABORTED, DIVERGED, SUMMARY_FIELDS
 from sutton_rl.processes import Child
 from sutton_rl.ros.discovery import writer_ids
-from sutton_rl.ros.learner import LATCHED_QOS, LEASE_TOPIC, STEP_QOS, TRIAL_QOS
+from sutton_rl.ros.learner import LEASE_TOPIC
 from sutton_rl.ros.plant_host import HOST_NODE, HOST_PROG
+from sutton_rl.ros.qos import LATCHED_QOS, STEP_QOS, TRIAL_QOS
 from sutton_rl.sweep.plan import Cell, RunOutcome
 
 #: The weights are read with a volatile reader: the latched snapshot of an earlier run

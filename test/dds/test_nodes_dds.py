@@ -25,7 +25,7 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from sutton_rl.experiment import find_config, load_experiment  # noqa: E402
 from sutton_rl.learner import load_weights  # noqa: E402
 from sutton_rl.processes import Child, start, stop_all  # noqa: E402
-from sutton_rl.ros.learner import LATCHED_QOS, TRIAL_QOS  # noqa: E402
+from sutton_rl.ros.qos import LATCHED_QOS, TRIAL_QOS  # noqa: E402
 from sutton_rl.runner import run  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]

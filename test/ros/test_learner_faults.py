@@ -25,8 +25,8 @@ from rclpy.parameter import Parameter  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from sutton_rl.contract import DISCOVERY_SETTLE_S, END_ABORTED, STEP_QOS, writer_ids_text  # noqa: E402
-from sutton_rl.ros.learner import TRIAL_QOS, LearnerNode, Phase  # noqa: E402
-from sutton_rl.ros.qos import profile  # noqa: E402
+from sutton_rl.ros.learner import LearnerNode, Phase  # noqa: E402
+from sutton_rl.ros.qos import TRIAL_QOS, profile  # noqa: E402
 from sutton_rl.runner import run  # noqa: E402
 
 

@@ -16,7 +16,8 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from sutton_rl.core.records import DIVERGED  # noqa: E402
-from sutton_rl.ros.learner import LATCHED_QOS, STEP_QOS, TRIAL_QOS, LearnerNode, Phase  # noqa: E402
+from sutton_rl.ros.learner import LearnerNode, Phase  # noqa: E402
+from sutton_rl.ros.qos import LATCHED_QOS, STEP_QOS, TRIAL_QOS  # noqa: E402
 from sutton_rl.runner import run  # noqa: E402
 
 
