@@ -46,6 +46,8 @@ ZERO_ACTIONS: Mapping[str, int] = {"mountain_car": 1, "acrobot": 1, "random_walk
 RATE_HZ_RANGE = (0.01, 1000.0)
 ACTION_TIMEOUT_RANGE = (0.001, 3600.0)
 MAX_STEPS_LIMIT = 1_000_000_000
+#: A lock-step plant's simulated seconds per step (``clock_dt``, 0: no clock published).
+CLOCK_DT_RANGE = (0.0, 3600.0)
 SEED_LIMIT = 2**63 - 1  # a ROS integer parameter is an int64
 
 #: Parameters that may change while the node runs (they take effect at the next step).
@@ -80,8 +82,8 @@ def check_choice(owner: str, name: str, value: object, allowed: tuple[str, ...] 
 def check_run_fields(config: Any, n_actions: int, zero_action: int, plant: str) -> dict[str, Any]:
     """The checked run and timing fields of a plant node's config (any plant the node serves).
 
-    ``seed``, ``mode``, ``rate_hz``, ``action_timeout``, ``safe_action`` and ``max_steps``
-    of ``config``; ``safe_action = -1`` becomes ``zero_action`` (-1: the plant has none,
+    ``seed``, ``mode``, ``rate_hz``, ``action_timeout``, ``safe_action``, ``max_steps`` and
+    ``clock_dt`` of ``config`` (lock-step only); ``safe_action = -1`` becomes ``zero_action`` (-1: the plant has none,
     refused in real-time mode, where the action applied when the learner is silent must be
     chosen). ``ValueError`` names the field, the value and what is allowed.
     """
@@ -95,7 +97,11 @@ def check_run_fields(config: Any, n_actions: int, zero_action: int, plant: str) 
         ),
         "safe_action": check_int(owner, "safe_action", config.safe_action, low=-1, high=n_actions - 1),
         "max_steps": check_int(owner, "max_steps", config.max_steps, low=0, high=MAX_STEPS_LIMIT),
+        "clock_dt": check_real(owner, "clock_dt", config.clock_dt, low=CLOCK_DT_RANGE[0], high=CLOCK_DT_RANGE[1]),
     }
+    if checked["clock_dt"] > 0 and config.mode == "realtime":
+        raise ValueError(f"{owner}.clock_dt = {config.clock_dt!r} is not allowed in real-time mode; allowed: 0 "
+                         "(a real-time plant follows the ROS clock: use_sim_time:=true takes a simulator's /clock)")
     if checked["safe_action"] == -1:
         checked["safe_action"] = zero_action
         if zero_action == -1 and config.mode == "realtime":
@@ -124,6 +130,7 @@ class PlantNodeConfig:
     action_timeout: float = 0.5
     safe_action: int = -1
     max_steps: int = 0
+    clock_dt: float = 0.0
     plant: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

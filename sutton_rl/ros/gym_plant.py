@@ -89,6 +89,7 @@ class GymPlantConfig:
     action_timeout: float = 0.5
     safe_action: int = -1
     max_steps: int = 0
+    clock_dt: float = 0.0
 
     def __post_init__(self) -> None:
         """Validate every field; ``ValueError`` names the field, the value and what is allowed."""

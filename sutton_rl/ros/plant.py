@@ -26,6 +26,7 @@ name                type       default         meaning
 ``action_timeout``  double     0.5             real-time: s without an action -> safe action
 ``safe_action``     int        -1              real-time fallback; -1 = the task's zero action
 ``max_steps``       int >= 0   0               plant-side step limit (status 2); 0 = none
+``clock_dt``        double     0.0             lock-step: simulated s per step on ``clock``; 0 = none (read-only)
 ``plant.<field>``   per field  config default  dynamics override, e.g. ``plant.gravity``
 ==================  =========  ==============  ============================================
 
@@ -69,7 +70,9 @@ from rcl_interfaces.msg import (
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
+from rosgraph_msgs.msg import Clock as RosClock
 from std_msgs.msg import Float64MultiArray, Int64MultiArray
 from std_srvs.srv import Trigger
 
@@ -78,6 +81,7 @@ from sutton_rl.contract import STEP_READER_DEPTH, action_triple
 from sutton_rl.experiment import ExperimentConfig, load_experiment, resolve_config
 from sutton_rl.plant import (
     ACTION_TIMEOUT_RANGE,
+    CLOCK_DT_RANGE,
     DROP_LOG_PERIOD_S,
     DROP_REASONS,
     MAX_STEPS_LIMIT,
@@ -143,6 +147,7 @@ class PlantNode(Node):
         self._sub_action = self.create_subscription(Int64MultiArray, "action", on_action,
                                                     ACTION_READER_QOS, raw=True)
         self._srv_reset = self.create_service(Trigger, "reset", self._on_reset)
+        self._clock = SimClock(self, self._config.clock_dt) if self._config.clock_dt > 0 else None
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         c = self._config
@@ -253,8 +258,11 @@ class PlantNode(Node):
         max_steps = integer("max_steps", defaults.max_steps, 0, MAX_STEPS_LIMIT,
                             "the plant ends a trial after this many steps with status 2 (truncated); 0 = no limit",
                             False)
+        clock_dt = real("clock_dt", defaults.clock_dt, CLOCK_DT_RANGE,
+                        "lock-step mode: simulated seconds per step, published as rosgraph_msgs/Clock on 'clock' "
+                        "(the pair's nodes take it with use_sim_time:=true -r /clock:=clock); 0 = no clock", True)
         return {"seed": seed, "mode": mode, "rate_hz": rate_hz, "action_timeout": action_timeout,
-                "safe_action": safe_action, "max_steps": max_steps}
+                "safe_action": safe_action, "max_steps": max_steps, "clock_dt": clock_dt}
 
     def _config_file_defaults(self) -> ExperimentConfig | None:
         """The experiment of the ``config_file`` parameter (resolved), or None when it is empty."""
@@ -347,6 +355,8 @@ class PlantNode(Node):
         if self._timer is not None:
             # The first real-time step comes one full period after the start state.
             self._timer.reset()
+        if self._clock is not None:
+            self._clock.publish()  # the start state is stamped at the time the last trial ended
         self._pub_state.publish(self._state_msg)
         response.success = True
         response.message = f"trial={k}"
@@ -376,6 +386,8 @@ class PlantNode(Node):
                 self._drop(reason, data)
             return
         core.advance(action)
+        if self._clock is not None:
+            self._clock.advance()  # the step's time goes out before its reply, so a sim-time reader stamps it so
         # Reward first, then state (docs/TOPICS.md, "One step, in order").
         self._pub_reward.publish(self._reward_msg)
         self._pub_state.publish(self._state_msg)
@@ -408,6 +420,40 @@ class PlantNode(Node):
         self._pub_state.publish(self._state_msg)
 
 
+#: Steps simulated so far per clock topic, in this process: a plant host's rebuilt plant goes on
+#: from its predecessor's time, so a pair's clock never runs backward across runs and rebuilds.
+_SIM_STEPS: dict[str, int] = {}
+#: ``/clock`` readers (rclpy's TimeSource) are best effort, depth 1; a reliable writer matches them.
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class SimClock:
+    """A lock-step plant's simulated time on ``clock``: ``clock_dt`` seconds per step (integer nanoseconds)."""
+
+    def __init__(self, node: Node, clock_dt: float) -> None:
+        self._pub = node.create_publisher(RosClock, "clock", CLOCK_QOS)
+        self._key = self._pub.topic_name
+        self._dt_ns = max(1, round(clock_dt * 1e9))
+        self._msg = RosClock()
+        _SIM_STEPS.setdefault(self._key, 0)
+
+    @property
+    def steps(self) -> int:
+        """Steps simulated on this clock topic in this process so far."""
+        return _SIM_STEPS[self._key]
+
+    def advance(self) -> None:
+        """One more step: publish the time after it."""
+        _SIM_STEPS[self._key] += 1
+        self.publish()
+
+    def publish(self) -> None:
+        """Publish the current simulated time."""
+        ns = _SIM_STEPS[self._key] * self._dt_ns
+        self._msg.clock.sec, self._msg.clock.nanosec = divmod(ns, 1_000_000_000)
+        self._pub.publish(self._msg)
+
+
 def _shown(data: Any) -> str:
     """An action for the log: its numbers (a serialized one decoded), at most 8 of them."""
     if isinstance(data, (bytes, bytearray, memoryview)):
@@ -421,8 +467,8 @@ def _shown(data: Any) -> str:
 
 def _usage() -> str:
     rows = "\n".join(
-        f"  -p {name}:=..." for name in ("config_file", "variant", "task", "seed", "mode", "rate_hz", "action_timeout", "safe_action",
-                                        "max_steps", "plant.<field>")
+        f"  -p {name}:=..." for name in ("config_file", "variant", "task", "seed", "mode", "rate_hz", "action_timeout",
+                                        "safe_action", "max_steps", "clock_dt", "plant.<field>")
     )
     return (
         f"usage: {PROG} [--ros-args -p NAME:=VALUE ...]\n\n"

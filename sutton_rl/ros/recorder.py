@@ -3,7 +3,9 @@
 It subscribes, with *raw* subscriptions (the serialized bytes, never deserialized), to
 namespace-relative topics (default: the contract's, :data:`sutton_rl.contract.TOPICS`:
 ``state``, ``reward``, ``action``, ``trial_summary``, ``trial_trajectory``, ``weights``) and
-writes each message as it crossed the wire with the receive time as ``log_time`` and the
+writes each message as it crossed the wire with the receive time as ``log_time`` (with
+``use_sim_time:=true`` the node's ROS clock when it took the message, as ``ros2 bag record
+--use-sim-time`` does: a lock-step pair's ``clock`` then advances it ``clock_dt`` a step) and the
 publisher's source timestamp as ``publish_time``, into a :class:`sutton_rl.mcap.recording.
 Recording` (docs/RECORDING.md).  It is a process of its own, off the learner's hot path.
 
@@ -171,6 +173,7 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("recorder", **kwargs)
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
         fixed = {"read_only": True}
         declare(self, "directory", "recordings", ParameterDescriptor(
             description="directory the .mcap files are written to (created if missing)", **fixed))
@@ -298,7 +301,10 @@ class RecorderNode(Node):
         # here too, up to DRAIN_MAX: per-step streams of thousands of messages a second
         # then fit in the reader's queue.
         for n in range(1, DRAIN_MAX + 1):
-            recv = int(info.get("received_timestamp") or 0) or time.time_ns()
+            if self._sim_time:  # as ``ros2 bag record --use-sim-time``: the node's clock (a pair's /clock)
+                recv = self.get_clock().now().nanoseconds
+            else:
+                recv = int(info.get("received_timestamp") or 0) or time.time_ns()
             src = int(info.get("source_timestamp") or 0) or recv
             # A trial whose summary or trajectory is not written is named in the recording's lost trials.
             trial = _trial_key(data) if summary or topic == self._trajectory_topic else None
