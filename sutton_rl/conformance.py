@@ -1,9 +1,10 @@
 """Plant conformance: what a plant was seen to do, judged rule by rule (no ROS here).
 
 ``sutton-rl check-plant`` (:mod:`sutton_rl.ros.check_plant`) drives a plant for a few
-trials and records everything into :class:`Observations`: the graph's endpoints, every
-``reset`` call, every ``state``/``reward`` message with its arrival time, every action sent
-and why, and the probe windows in which it sent actions the plant must ignore.
+trials and records everything into :class:`~sutton_rl.plant_observations.Observations`
+(re-exported here): the graph's endpoints, every ``reset`` call, every ``state``/``reward``
+message with its arrival time, every action sent and why, and the probe windows in which
+it sent actions the plant must ignore.
 :func:`judge` turns that record into one :class:`Verdict` per rule of
 :data:`sutton_rl.contract.PLANT_RULES`, with the evidence; :data:`CHECKS` holds one check
 per rule id (a test holds the two together, so a rule added to the contract without a
@@ -20,7 +21,7 @@ import math
 import statistics
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from sutton_rl import contract
 from sutton_rl.contract import (
@@ -34,145 +35,26 @@ from sutton_rl.contract import (
     WARN,
     Rule,
 )
+from sutton_rl.plant_observations import (  # noqa: F401 - re-exported: the checker records into these
+    CONFIRM,
+    DRIVE,
+    LOCKSTEP,
+    PROBE,
+    REALTIME,
+    Endpoint,
+    Msg,
+    Observations,
+    Probe,
+    ResetCall,
+    Sent,
+    show,
+)
 
 PASS_, WARN_, FAIL_, INFO_, SKIP_ = "PASS", "WARN", "FAIL", "INFO", "SKIP"
 #: What breaking a rule of each level makes of its verdict.
 BROKEN = {FAIL: FAIL_, WARN: WARN_, INFO: INFO_}
-#: Timing modes a plant can be seen in.
-LOCKSTEP, REALTIME = "lockstep", "realtime"
-#: Why an action was sent (``Sent.purpose``): driving, the confirmation after a probe, a
-#: probe of a rule (``probe:<rule id>``), an action after the trial's end.
-DRIVE, CONFIRM = "drive", "confirm"
 #: Examples of a fault shown in a verdict's evidence (the count says how many there were).
 EXAMPLES = 3
-
-
-@dataclass(frozen=True)
-class Msg:
-    """A ``state`` or ``reward`` message as it arrived: monotonic time, segment, data."""
-
-    t: float
-    seg: int
-    data: tuple[float, ...]
-
-    def key(self) -> tuple[int, int] | None:
-        """``(trial, step)``, or ``None`` when the message has no integral, finite key."""
-        if len(self.data) < 2:
-            return None
-        a, b = self.data[0], self.data[1]
-        if not (math.isfinite(a) and math.isfinite(b)) or a != int(a) or b != int(b):
-            return None
-        return int(a), int(b)
-
-    def show(self) -> str:
-        """The data as the evidence shows it (integers without ``.0``; long ones cut)."""
-        return show(self.data)
-
-
-@dataclass(frozen=True)
-class Sent:
-    """An action the checker published: when, in which segment, its data and why."""
-
-    t: float
-    seg: int
-    data: tuple[int, ...]
-    purpose: str
-
-
-@dataclass
-class ResetCall:
-    """One ``reset`` call: its segment, when it was made and its answer (``None``: none came)."""
-
-    seg: int
-    t: float
-    success: bool | None = None
-    message: str | None = None
-    retried: bool = False  # the first call's answer did not come and it was made again
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    """A publisher or subscription (or the reset server) of the plant, read from the graph."""
-
-    node: str
-    type: str
-    qos: str = ""  # its QoS, described
-    compatible: str = "ok"  # with the learner's side: ok | warning | error
-    reason: str = ""
-
-
-@dataclass
-class Probe:
-    """A window in which the checker sent actions the plant must not step on.
-
-    ``t0``: the probes were sent; ``t1``: the confirmation (a valid action for the
-    plant's step, ``confirm``) was sent, or the window ended; ``t2``: the window closed.
-    ``step`` is the plant's step when probed; ``value`` the valid action index used in
-    the probes (real-time plants: a state applying it shows a probe was applied).
-    """
-
-    rule: str
-    seg: int
-    trial: int
-    step: int
-    t0: float
-    probes: tuple[tuple[int, ...], ...]
-    value: int
-    confirm: int | None = None
-    t1: float = math.inf
-    t2: float = math.inf
-
-    def holds(self, m: Msg) -> bool:
-        """The message arrived in this window."""
-        return m.seg == self.seg and self.t0 <= m.t <= self.t2
-
-
-@dataclass
-class Observations:
-    """Everything ``check-plant`` saw of one plant; :func:`judge` reads only this."""
-
-    namespace: str
-    n_actions: int | None = None  # known (a task or -p n_actions); else the checker uses 0 and 1
-    low: tuple[float, ...] | None = None  # the bounds the learner tiles, when known
-    high: tuple[float, ...] | None = None
-    idle: float = 1.0  # seconds without an action that told lock-step from real-time
-    timeout: float = 5.0
-    state_pubs: list[Endpoint] = field(default_factory=list)
-    reward_pubs: list[Endpoint] = field(default_factory=list)
-    action_subs: list[Endpoint] = field(default_factory=list)
-    reset_servers: list[Endpoint] = field(default_factory=list)
-    mode: str | None = None  # LOCKSTEP | REALTIME once seen
-    resets: list[ResetCall] = field(default_factory=list)
-    states: list[Msg] = field(default_factory=list)
-    rewards: list[Msg] = field(default_factory=list)
-    sent: list[Sent] = field(default_factory=list)
-    probes: list[Probe] = field(default_factory=list)
-    stalls: list[str] = field(default_factory=list)  # valid actions the plant did not answer
-    drive_steps: int = 0  # lock-step round trips timed for the rate
-    drive_time: float = 0.0
-    skipped: str = ""  # why the plant was not driven ('' when it was)
-
-    # -- derived views
-    def in_probe(self, m: Msg) -> Probe | None:
-        """The probe window the message arrived in, if any."""
-        for p in self.probes:
-            if p.holds(m):
-                return p
-        return None
-
-    def driven(self, seg: int, trial: int, step: int, before: float) -> Sent | None:
-        """The drive/confirm action ``[trial, step, a]`` of segment ``seg`` sent before ``before``."""
-        for s in self.sent:
-            if (s.seg == seg and s.purpose in (DRIVE, CONFIRM) and s.t <= before and len(s.data) == 3
-                    and s.data[0] == trial and s.data[1] == step):
-                return s
-        return None
-
-    def valid_action(self, a: float) -> bool:
-        """``a`` is an action index: an integer in ``range(n_actions)`` (``>= 0`` when unknown)."""
-        if not math.isfinite(a) or a != int(a) or a < 0:
-            return False
-        return self.n_actions is None or a < self.n_actions
 
 
 @dataclass(frozen=True)
@@ -186,16 +68,6 @@ class Verdict:
     def line(self, width: int = 14) -> str:
         """``PASS  reset           trial=0, 1, 2 from 3 calls``."""
         return f"{self.status:<4}  {self.rule.id:<{width}}  {self.evidence}"
-
-
-def show(data: Sequence[float], limit: int = 8) -> str:
-    """``[0, 3, 0, 2, -0.52, 0.013]``: data for the evidence (integers plain, ``…`` past ``limit``)."""
-    def one(v: float) -> str:
-        if isinstance(v, float) and math.isfinite(v) and v == int(v) and abs(v) < 1e15:
-            return str(int(v))
-        return f"{v:.6g}" if isinstance(v, float) else str(v)
-    items = [one(v) for v in list(data)[:limit]]
-    return "[" + ", ".join(items) + (", …" if len(data) > limit else "") + "]"
 
 
 def _faults(items: list[str], what: str = "") -> str:
@@ -227,6 +99,59 @@ def _answer_trial(call: ResetCall) -> int | None:
         return contract.parse_reset_answer(call.message)
     except ValueError:
         return None
+
+
+@dataclass(frozen=True)
+class Lost:
+    """The plant left the graph or stopped answering after a probe: that probe's rule fails."""
+
+    rule: str  # the rule of the probe
+    probe: Sent  # the last probe sent before the plant was seen gone (or, still listed, the last one)
+    left: bool  # seen gone from the graph (else still listed, but silent)
+    text: str  # the evidence
+
+
+def lost_after_probe(obs: Observations) -> Lost | None:
+    """The probe after which the plant went silent, when the check ended that way.
+
+    The suspects are the probes sent after the plant's last message, and those of the probe
+    window it was last heard in (a real-time plant steps while the probes go out).  Of them
+    the last one sent before the plant was seen gone from the graph is named (the checker
+    sends lock-step probes a ``window`` apart, watching the graph); a plant still listed
+    is named with all of them.  No probe among them: the silence is not a probe's matter.
+    """
+    if obs.gave_up is None:
+        return None
+    heard = [m.t for m in obs.states + obs.rewards] + [c.answered for c in obs.resets if c.answered is not None]
+    last = max(heard, default=-math.inf)
+    window = next((p for p in reversed(obs.probes) if p.t0 <= last <= p.t2), None)
+    since = window.t0 if window is not None else last
+    left = obs.left is not None and obs.left <= obs.gave_up
+    until = obs.left if left else obs.gave_up
+    probes = [s for s in obs.sent if s.purpose.startswith(PROBE) and since <= s.t <= until]
+    if not probes:
+        return None
+    p = probes[-1]
+    rule = p.purpose[len(PROBE):]
+    shown = ", ".join(show(s.data) for s in probes)
+    if left:
+        text = (f"the plant left the graph after the {rule} probe {show(p.data)} (seen gone {obs.left - p.t:.2g} s "
+                f"after it was sent; the probes since its last message: {shown})")
+    else:
+        text = (f"the plant stopped answering after the {rule} probes {shown}: {obs.gave_up_on} (it is still on the "
+                "graph)")
+    return Lost(rule, p, left, text)
+
+
+def _lost_faults(obs: Observations, rule: str) -> list[str]:
+    lost = lost_after_probe(obs)
+    return [lost.text] if lost is not None and lost.rule == rule else []
+
+
+def _not_reached(obs: Observations, default: str) -> str:
+    """Why a probe was not made: the checker's reason, the plant lost after an earlier probe, or ``default``."""
+    lost = lost_after_probe(obs)
+    return obs.skipped or (lost.text if lost is not None else default)
 
 
 # ============================================================================= the checks
@@ -273,8 +198,7 @@ def check_reset(obs: Observations) -> Verdict:
         return _skip("reset", obs.skipped or "no reset call was made")
     faults, ks = [], []
     for i, c in enumerate(obs.resets, 1):
-        if c.success is None:
-            faults.append(f"call {i} was not answered within {obs.timeout:g} s")
+        if c.success is None:  # the reset_latency rule's fault, not this one's
             ks.append(None)
             continue
         if not c.success:
@@ -290,8 +214,74 @@ def check_reset(obs: Observations) -> Verdict:
         if ks[i] is not None and ks[i - 1] is not None and ks[i] != ks[i - 1] + 1:
             faults.append(f"answers trial={ks[i - 1]} then trial={ks[i]}: k must count up by one per call")
     answered = [k for k in ks if k is not None]
+    if not answered and not faults:
+        return _skip("reset", "no reset call was answered (see reset_latency)")
     retried = " (the first call was made again: its answer did not come)" if any(c.retried for c in obs.resets) else ""
     return _verdict("reset", faults, f"trial={', '.join(map(str, answered))} from {len(ks)} calls{retried}")
+
+
+def _start_of(obs: Observations, seg: int) -> Msg | None:
+    return next((m for m in obs.states if m.seg == seg and m.key() is not None and m.key()[1] == 0), None)
+
+
+def check_reset_latency(obs: Observations) -> Verdict:
+    """Each reset answered, and its start state in, within ``timeout``; WARN above the contract's fraction of it."""
+    if not obs.resets:
+        return _skip("reset_latency", obs.skipped or "no reset call was made")
+    lost = lost_after_probe(obs)
+    warn_at = contract.RESET_LATENCY_WARN_FRACTION * obs.timeout
+    faults, warnings, worst = [], [], 0.0
+    for i, c in enumerate(obs.resets, 1):
+        if c.success is None:
+            if lost is None:
+                faults.append(f"call {i} was not answered within {obs.timeout:g} s (a learner with plant_timeout "
+                              f"{obs.timeout:g} s aborts the trial)")
+            continue
+        if c.answered is None:  # answered, when not recorded
+            continue
+        start = _start_of(obs, c.seg)
+        took = max(c.answered, start.t if start is not None else -math.inf) - c.t
+        worst = max(worst, took)
+        what = "answered" if start is None or c.answered >= start.t else "its start state came"
+        if took > obs.timeout:
+            faults.append(f"call {i}: {what} after {took:.2f} s, later than the timeout {obs.timeout:g} s (a learner "
+                          "with that plant_timeout aborts the trial)")
+        elif took > warn_at:
+            warnings.append(f"call {i}: {what} after {took:.2f} s, later than {contract.RESET_LATENCY_WARN_FRACTION:g}"
+                            f" of the timeout {obs.timeout:g} s (a learner with that plant_timeout is close to "
+                            "aborting the trial)")
+    rule = contract.RULES["reset_latency"]
+    if faults:
+        return Verdict(rule, FAIL_, _faults(faults + warnings))
+    if warnings:
+        return Verdict(rule, WARN_, _faults(warnings))
+    note = f" ({lost.text})" if lost is not None and any(c.success is None for c in obs.resets) else ""
+    return Verdict(rule, PASS_, f"answered with its start state in at most {worst:.3g} s (warning above "
+                                f"{warn_at:.3g} s, timeout {obs.timeout:g} s){note}")
+
+
+def check_reply_order(obs: Observations) -> Verdict:
+    """Per step: the reward's source timestamp is not after the state's (arrival order is no evidence)."""
+    pairs = []
+    for seg in sorted({m.seg for m in obs.states}):
+        rewards: dict[tuple[int, int], Msg] = {}
+        for m in _first_copies(obs, obs.rewards, seg):
+            rewards.setdefault(m.key(), m)
+        states: dict[tuple[int, int], Msg] = {}
+        for m in _first_copies(obs, obs.states, seg):
+            states.setdefault(m.key(), m)
+        pairs += [(states[k], rewards[k]) for k in states if k in rewards]
+    timed = [(s, r) for s, r in pairs if s.src is not None and r.src is not None]
+    if not timed:
+        why = "no step had both messages" if not pairs else "the middleware gave no source timestamps"
+        return _skip("reply_order", obs.skipped or why)
+    early = [(s, r) for s, r in timed if s.src < r.src]
+    faults = [f"state {s.show()} was written {(r.src - s.src) / 1e6:.3g} ms before its reward {r.show()}"
+              for s, r in early]
+    what = f" ({len(early)} of {len(timed)} steps; by the writers' source timestamps)" if early else ""
+    v = _verdict("reply_order", faults, f"{len(timed)} steps: each reward written before its state (by the writers' "
+                                        "source timestamps)")
+    return Verdict(v.rule, v.status, v.evidence + what) if early else v
 
 
 def check_start_state(obs: Observations) -> Verdict:
@@ -394,7 +384,7 @@ def check_status(obs: Observations) -> Verdict:
     """Codes 0/1/2 only; after 1 or 2 no further step of that trial."""
     if not obs.states:
         return _skip("status", obs.skipped or "no state arrived")
-    faults, ends = [], 0
+    faults, ends = _lost_faults(obs, "status"), 0
     codes = Counter()
     for m in obs.states:
         if len(m.data) <= 2:
@@ -446,7 +436,7 @@ def check_applied_action(obs: Observations) -> Verdict:
 
 
 def _probe_faults(obs: Observations, rule: str) -> tuple[list[str], int]:
-    faults = []
+    faults = _lost_faults(obs, rule)
     windows = [p for p in obs.probes if p.rule == rule]
     # What a state says it applied tells which action moved the plant only when the plant
     # reports it right elsewhere (else the applied_action rule fails, and only it).
@@ -477,7 +467,7 @@ def check_stale_action(obs: Observations) -> Verdict:
     """Actions of another trial (or, lock-step, another step) do not move the plant."""
     faults, n = _probe_faults(obs, "stale_action")
     if not n:
-        return _skip("stale_action", obs.skipped or "no trial ran long enough to probe (2 steps)")
+        return _skip("stale_action", _not_reached(obs, "no trial ran long enough to probe (2 steps)"))
     probes = next(p for p in obs.probes if p.rule == "stale_action").probes
     what = "" if obs.mode == LOCKSTEP else " (real-time: an old step's action is the latest command, not probed)"
     return _verdict("stale_action", faults, f"ignored {', '.join(show(d) for d in probes)}{what}")
@@ -487,7 +477,7 @@ def check_bad_action(obs: Observations) -> Verdict:
     """Malformed actions and out-of-range indices do not move the plant."""
     faults, n = _probe_faults(obs, "bad_action")
     if not n:
-        return _skip("bad_action", obs.skipped or "no trial ran long enough to probe (2 steps)")
+        return _skip("bad_action", _not_reached(obs, "no trial ran long enough to probe (2 steps)"))
     probes = next(p for p in obs.probes if p.rule == "bad_action").probes
     return _verdict("bad_action", faults, f"ignored {', '.join(show(d) for d in probes)}")
 
@@ -499,7 +489,10 @@ def check_republish(obs: Observations) -> Verdict:
                                                             "own clock (a duplicate action is no new command)")
     windows = [p for p in obs.probes if p.rule == "republish"]
     if not windows:
-        return _skip("republish", obs.skipped or "no trial ran long enough to probe (2 steps)")
+        return _skip("republish", _not_reached(obs, "no trial ran long enough to probe (2 steps)"))
+    lost = _lost_faults(obs, "republish")
+    if lost:  # a plant lost to a probe fails, whatever the rule's level
+        return Verdict(contract.RULES["republish"], FAIL_, lost[0])
 
     def same(a: Msg, b: Msg) -> bool:  # NaN-aware: a plant that sent NaN sends the same NaN again
         return tuple(map(repr, a.data)) == tuple(map(repr, b.data))
@@ -530,8 +523,10 @@ def check_timing(obs: Observations) -> Verdict:
     if obs.mode is None:
         if obs.stalls:
             return Verdict(contract.RULES["timing"], FAIL_, "the plant took no step: " + _faults(obs.stalls))
-        return _skip("timing", obs.skipped or "the plant was not driven")
-    faults = list(obs.stalls)
+        return _skip("timing", _not_reached(obs, "the plant was not driven"))
+    lost = lost_after_probe(obs)
+    # The last stall, when a probe explains it, is that probe's rule's fault (the check stops there).
+    faults = list(obs.stalls[:-1] if lost is not None and obs.stalls else obs.stalls)
     if obs.mode == REALTIME:
         hz = _realtime_hz(obs)
         return _verdict("timing", faults, f"real-time: it stepped with no action sent (within {obs.idle:g} s); "
@@ -607,8 +602,10 @@ CHECKS: dict[str, Callable[[Observations], Verdict]] = {
     "types": check_types,
     "qos": check_qos,
     "reset": check_reset,
+    "reset_latency": check_reset_latency,
     "start_state": check_start_state,
     "one_reply": check_one_reply,
+    "reply_order": check_reply_order,
     "reward": check_reward,
     "observation": check_observation,
     "status": check_status,

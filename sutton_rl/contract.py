@@ -252,6 +252,12 @@ def resend_after(plant_timeout: float) -> float:
     return min(RESEND_AFTER_S, float(plant_timeout) / 4.0)
 
 
+#: A ``reset`` answered (or its start state published) later than this fraction of the
+#: learner's ``plant_timeout`` is a warning of ``check-plant``'s ``reset_latency`` rule (its
+#: ``timeout`` stands for ``plant_timeout``), later than the whole of it a failure: the
+#: learner aborts such a trial, and a plant this close to it loses trials on a loaded machine.
+RESET_LATENCY_WARN_FRACTION = 0.5
+
 #: A lock-step plant re-publishes a step's reward and state for a duplicate of the action that
 #: led there at most once per this many seconds (a flood of replayed duplicates is not amplified).
 REPUBLISH_MIN_INTERVAL_S = 0.05
@@ -516,12 +522,20 @@ PLANT_RULES: tuple[Rule, ...] = (
          f"`{ACTION}` subscription with the learner's publisher ({STEP_QOS.describe()})"),
     Rule("reset", FAIL,
          f"`{RESET}` answers success with `{RESET_PREFIX}<k>`, k counting up by one per call"),
+    Rule("reset_latency", FAIL,
+         f"`{RESET}` answers, and its start state comes, within the learner's `plant_timeout` (check-plant's "
+         f"`timeout`); later than {RESET_LATENCY_WARN_FRACTION:g} of it is a warning (a loaded machine's delay "
+         "would abort the trial)"),
     Rule("start_state", FAIL,
          f"after `{RESET}` answers `{RESET_PREFIX}k` the plant publishes one state `[k, 0, {STATUS_RUNNING}, "
          f"{NO_ACTION}, x…]`"),
     Rule("one_reply", FAIL,
          "each step of the plant publishes exactly one reward `[k, t, r]` and one state `[k, t, …]` with the same "
          "key, t counting up by one (lock-step: one step per accepted action)"),
+    Rule("reply_order", WARN,
+         "each step's reward is written before its state (judged by the writers' source timestamps, never by "
+         "arrival order, which DDS does not keep across topics; a learner pairs them by key, so the other order "
+         "only makes it wait)"),
     Rule("reward", FAIL,
          f"a reward is `[trial, step, r]` ({REWARD_LEN} numbers) with a finite r"),
     Rule("observation", FAIL,

@@ -25,7 +25,7 @@ import math
 import sys
 import time
 from collections.abc import Callable, Generator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -49,6 +49,7 @@ from sutton_rl.conformance import (
     CONFIRM,
     DRIVE,
     LOCKSTEP,
+    PROBE,
     REALTIME,
     Endpoint,
     Msg,
@@ -60,13 +61,12 @@ from sutton_rl.conformance import (
     judge,
     report,
 )
+from sutton_rl.plant_observations import POLICIES, RANGES, CheckConfig  # noqa: F401 - CheckConfig re-exported
 from sutton_rl.ros.main import run_node
 from sutton_rl.ros.params import check_command_line, declare
 from sutton_rl.ros.qos import STEP_QOS
-from sutton_rl_env.registry import PLANTS
 
 PROG = "sutton-rl check-plant"
-POLICIES = ("random", "zero")
 #: An action index no plant has (an out-of-range probe).
 BIG_ACTION = 2**31
 #: The action the probes' confirmations and the ``zero`` policy send.
@@ -78,67 +78,21 @@ ANY_PUBLISHER = QoSProfile(depth=contract.STEP_DEPTH, reliability=ReliabilityPol
 ANY_SUBSCRIPTION = QoSProfile(depth=contract.STEP_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-@dataclass(frozen=True)
-class CheckConfig:
-    """The checker's parameters, validated; errors name the field, the value and what is allowed."""
-
-    trials: int = 3
-    steps: int = 50
-    policy: str = "random"
-    seed: int = 0
-    task: str = ""
-    n_actions: int = 0
-    low: tuple[float, ...] = ()
-    high: tuple[float, ...] = ()
-    timeout: float = 5.0
-    wait: float = 10.0
-    idle: float = 1.0
-    window: float = 0.25
-    n_known: int | None = field(default=None, init=False)
-
-    def __post_init__(self) -> None:
-        def bad(name: str, allowed: str) -> ValueError:
-            return ValueError(f"{name} = {getattr(self, name)!r} is invalid: {allowed}")
-        for name, low in (("trials", 1), ("steps", 3), ("seed", 0), ("n_actions", 0)):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < low:
-                raise bad(name, f"an integer >= {low}")
-        for name in ("timeout", "wait", "idle", "window"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not 0 < v <= 3600:
-                raise bad(name, "seconds in (0, 3600]")
-        if self.policy not in POLICIES:
-            raise bad("policy", f"one of {', '.join(POLICIES)}")
-        if self.task and self.task not in PLANTS:
-            raise bad("task", f"'' or one of {', '.join(sorted(PLANTS))} (it gives n_actions and the bounds)")
-        low, high = tuple(float(v) for v in self.low), tuple(float(v) for v in self.high)
-        if self.task and not low and not high:
-            spec = PLANTS[self.task]
-            low, high = tuple(map(float, spec.obs_low)), tuple(map(float, spec.obs_high))
-        if len(low) != len(high) or any(not a < b for a, b in zip(low, high)):
-            raise ValueError(f"low = {list(low)}, high = {list(high)} are invalid: as many of each, low < high")
-        object.__setattr__(self, "low", low)
-        object.__setattr__(self, "high", high)
-        n = self.n_actions or (PLANTS[self.task].n_actions if self.task else 0)
-        if self.task and self.n_actions and self.n_actions != PLANTS[self.task].n_actions:
-            raise bad("n_actions", f"{PLANTS[self.task].n_actions} for task {self.task} (or 0)")
-        object.__setattr__(self, "n_known", n or None)
-
-
 #: The parameters: default, description, (low, high) for numbers.
 PARAMETERS: dict[str, tuple[object, str, tuple[float, float] | None]] = {
-    "trials": (3, "trials to drive (each begins with a reset call)", (1, 1_000_000)),
-    "steps": (50, "steps driven per trial at most (the probes come at step 2)", (3, 1_000_000_000)),
+    "trials": (3, "trials to drive (each begins with a reset call)", RANGES["trials"]),
+    "steps": (50, "steps driven per trial at most (the probes come at step 2)", RANGES["steps"]),
     "policy": ("random", "random (uniform over the actions) or zero (always action 0)", None),
-    "seed": (0, "seed of the random policy", (0, 2**62)),
+    "seed": (0, "seed of the random policy", RANGES["seed"]),
     "task": ("", "a registered task whose action count and bounds to check against ('' for none)", None),
-    "n_actions": (0, "the plant's action count (0: the task's, else unknown: actions 0 and 1 are used)", (0, 2**31)),
+    "n_actions": (0, "the plant's action count (0: the task's, else unknown: actions 0 and 1 are used)",
+                  RANGES["n_actions"]),
     "low": (Parameter.Type.DOUBLE_ARRAY, "the learner's tile bounds, low per dimension (empty: the task's)", None),
     "high": (Parameter.Type.DOUBLE_ARRAY, "the learner's tile bounds, high per dimension (empty: the task's)", None),
-    "timeout": (5.0, "seconds to wait for a reset answer or for the plant's next state", (0.001, 3600.0)),
-    "wait": (10.0, "seconds to wait for the plant's topics and reset service to appear", (0.001, 3600.0)),
-    "idle": (1.0, "seconds without an action after the first start state (a real-time plant steps)", (0.001, 3600.0)),
-    "window": (0.25, "seconds a probe window stays open for the plant to (wrongly) step", (0.001, 3600.0)),
+    "timeout": (5.0, "seconds to wait for a reset answer or for the plant's next state", RANGES["timeout"]),
+    "wait": (10.0, "seconds to wait for the plant's topics and reset service to appear", RANGES["wait"]),
+    "idle": (1.0, "seconds without an action after the first start state (a real-time plant steps)", RANGES["idle"]),
+    "window": (0.25, "seconds a probe window stays open for the plant to (wrongly) step", RANGES["window"]),
 }
 
 
@@ -182,6 +136,8 @@ class PlantChecker(Node):
         self._reset_name = self.resolve_service_name(contract.RESET)
         self._client = None  # created once the plant is found: a client would look like a server to the graph
         self._next_look = -math.inf
+        self._next_watch = -math.inf
+        self._absent_since: float | None = None  # the plant's endpoints not on the graph since then
         self._pub = None
         self._subs: list = []
         self._script = self._check()
@@ -190,6 +146,7 @@ class PlantChecker(Node):
     # -- the spin loop's side -------------------------------------------------------
     def advance(self) -> None:
         """Resume the check past every wait that is over (its condition holds or its deadline passed)."""
+        self._watch()
         w = self._wait
         while w is not None:
             ok = w.cond()
@@ -231,11 +188,11 @@ class PlantChecker(Node):
             return seg - 1
         return seg
 
-    def _on_state(self, msg: Float64MultiArray) -> None:
+    def _on_state(self, msg: Float64MultiArray, info: dict) -> None:
         if self._closed:
             return
         data = tuple(msg.data)
-        m = Msg(time.monotonic(), self._segment_of(data, False), data)
+        m = Msg(time.monotonic(), self._segment_of(data, False), data, _source_time(info))
         self.obs.states.append(m)
         self._last_arrival = m.t
         k = m.key()
@@ -244,11 +201,11 @@ class PlantChecker(Node):
             if k[1] == 0:
                 self._started.add(m.seg)
 
-    def _on_reward(self, msg: Float64MultiArray) -> None:
+    def _on_reward(self, msg: Float64MultiArray, info: dict) -> None:
         if self._closed:
             return
         data = tuple(msg.data)
-        m = Msg(time.monotonic(), self._segment_of(data, True), data)
+        m = Msg(time.monotonic(), self._segment_of(data, True), data, _source_time(info))
         self.obs.rewards.append(m)
         if m.key() is not None:
             self._rewarded.add((m.seg, *m.key()))
@@ -269,7 +226,36 @@ class PlantChecker(Node):
             return CONFIRM_ACTION
         return int(self.rng.integers(0, self.cfg.n_known or 2))
 
+    def _silent(self, on: str, came: Callable[[], bool]) -> Generator[_Wait, bool, bool]:
+        """After a wait that timed out, as long again (a late answer is latency, not silence); True: it never came.
+
+        Then the check stops there, recording when and what it waited for (``gave_up``), and
+        whether the plant was off the graph: the judge asks whether a probe explains it.
+        """
+        if not self._gone():
+            yield from self._until(lambda: came() or self._gone(), self.cfg.timeout)
+        if came():
+            return False
+        self.obs.gave_up, self.obs.gave_up_on = time.monotonic(), on
+        self.obs.left = self._absent_since
+        return True
+
     # -- the graph ------------------------------------------------------------------
+    def _watch(self) -> None:
+        """Once connected, 20 times a second: is any of the plant's endpoints still on the graph?"""
+        now = time.monotonic()
+        if self._pub is None or self.obs.gave_up is not None or now < self._next_watch:
+            return
+        self._next_watch = now + 0.05
+        n = self._names
+        present = (self.count_publishers(n[contract.STATE]) + self.count_publishers(n[contract.REWARD])
+                   + self.count_subscribers(n[contract.ACTION])) > 0
+        self._absent_since = None if present else (self._absent_since or now)
+
+    def _gone(self) -> bool:
+        """The plant has been off the graph for two looks (a lost plant ends the wait at once)."""
+        return self._absent_since is not None and time.monotonic() - self._absent_since >= 0.1
+
     def _reset_servers(self) -> list[Endpoint]:
         """The nodes serving reset, with the types they serve it as (by node: a client is no server)."""
         out = []
@@ -407,18 +393,27 @@ class PlantChecker(Node):
             future = self._client.call_async(Trigger.Request())
             answered = yield from self._until(future.done, c.timeout)
         if not answered:
-            self._client.remove_pending_request(future)
+            late = not (yield from self._silent(f"no answer to reset call {len(self.obs.resets)} within "
+                                                f"{2 * c.timeout:g} s", future.done))
+            if late:  # answered, too late for a learner (reset_latency): stop here
+                call.answered, call.success = time.monotonic(), bool(future.result().success)
+                call.message = str(future.result().message)
+            else:
+                self._client.remove_pending_request(future)
             return None
         response = future.result()
         call.success, call.message = bool(response.success), str(response.message)
+        call.answered = time.monotonic()
         seg = self._seg
 
         def start() -> Msg | None:
             return next((m for m in self.obs.states if m.seg == seg and m.key() is not None and m.key()[1] == 0), None)
 
-        yield from self._until(lambda: start() is not None, c.timeout)
+        yield from self._until(lambda: start() is not None or self._gone(), c.timeout)
         first = start()
         if first is None:
+            yield from self._silent(f"no start state within {2 * c.timeout:g} s of the reset answer",
+                                    lambda: start() is not None)
             return None
         try:
             k = contract.parse_reset_answer(call.message)
@@ -450,8 +445,10 @@ class PlantChecker(Node):
             a = self._action()
             sent = time.monotonic()
             self._send((k, t, a), DRIVE)
-            if not (yield from self._until(lambda t=t: self._has(k, t + 1), c.timeout)):
+            if not (yield from self._until(lambda t=t: self._has(k, t + 1) or self._gone(), c.timeout)) \
+                    or not self._has(k, t + 1):
                 obs.stalls.append(f"no state [{k}, {t + 1}, …] within {c.timeout:g} s of action [{k}, {t}, {a}]")
+                yield from self._silent(obs.stalls[-1], lambda t=t: self._has(k, t + 1))
                 return False
             obs.drive_steps += 1
             obs.drive_time += time.monotonic() - sent
@@ -480,18 +477,23 @@ class PlantChecker(Node):
         p = 1 if CONFIRM_ACTION != 1 else 0
         probe = Probe(rule, self._seg, k, t, time.monotonic(), self._probes(rule, k, t, p), p)
         self.obs.probes.append(probe)
+        # One at a time, a window apart, watching the graph: a plant that leaves after one is
+        # seen gone before the next goes out, so the judge can name it.
         for d in probe.probes:
-            self._send(d, f"probe:{rule}")
-        yield from self._sleep(self.cfg.window)
+            self._send(d, PROBE + rule)
+            yield from self._until(self._gone, self.cfg.window)
         # The valid action: a correct plant steps on it now (and only now).
         probe.confirm, probe.t1 = CONFIRM_ACTION, time.monotonic()
         self._send((k, t, CONFIRM_ACTION), CONFIRM)
-        ok = yield from self._until(lambda: self._has(k, t + 1), self.cfg.timeout)
-        yield from self._settle()
+        ok = yield from self._until(lambda: self._has(k, t + 1) or self._gone(), self.cfg.timeout)
+        ok = ok and self._has(k, t + 1)
+        if ok:
+            yield from self._settle()
         probe.t2 = time.monotonic()
         if not ok:
             self.obs.stalls.append(f"no state [{k}, {t + 1}, …] within {self.cfg.timeout:g} s of action "
                                    f"[{k}, {t}, {CONFIRM_ACTION}]")
+            yield from self._silent(self.obs.stalls[-1], lambda: self._has(k, t + 1))
         return ok
 
     def _probe_republish(self, k: int, t: int) -> Generator[_Wait, bool, None]:
@@ -509,7 +511,7 @@ class PlantChecker(Node):
         yield from self._sleep(contract.REPUBLISH_MIN_INTERVAL_S)  # past the plant's limit since the step
         probe = Probe("republish", seg, k, t, time.monotonic(), ((k, t - 1, a),), a)
         self.obs.probes.append(probe)
-        self._send((k, t - 1, a), "probe:republish")
+        self._send((k, t - 1, a), PROBE + "republish")
         yield from self._until(again, self.cfg.window + 0.5)
         yield from self._settle()
         probe.t1 = probe.t2 = time.monotonic()
@@ -521,7 +523,7 @@ class PlantChecker(Node):
         self._probed.add("status")
         probe = Probe("status", self._seg, k, t, time.monotonic(), ((k, t, CONFIRM_ACTION),), CONFIRM_ACTION)
         self.obs.probes.append(probe)
-        self._send((k, t, CONFIRM_ACTION), "probe:status")
+        self._send((k, t, CONFIRM_ACTION), PROBE + "status")
         yield from self._sleep(self.cfg.window)
         probe.t1 = probe.t2 = time.monotonic()
 
@@ -555,8 +557,10 @@ class PlantChecker(Node):
                 yield from self._probe_realtime(rule, k)
                 continue
             self._send((k, t, self._action()), DRIVE)
-            if not (yield from self._until(lambda t=t: self._latest(k).key()[1] > t, c.timeout)):
+            if not (yield from self._until(lambda t=t: self._latest(k).key()[1] > t or self._gone(), c.timeout)) \
+                    or self._latest(k).key()[1] <= t:
                 obs.stalls.append(f"no state after [{k}, {t}, …] within {c.timeout:g} s (real-time)")
+                yield from self._silent(obs.stalls[-1], lambda t=t: self._latest(k).key()[1] > t)
                 return False
         return True
 
@@ -579,7 +583,7 @@ class PlantChecker(Node):
         probe = Probe(rule, self._seg, k, t, time.monotonic(), self._probes(rule, k, t, p), p, CONFIRM_ACTION)
         self.obs.probes.append(probe)
         for d in probe.probes:
-            self._send(d, f"probe:{rule}")
+            self._send(d, PROBE + rule)
         hz = _rate(self.obs, self._seg) or 1.0
         end = time.monotonic() + max(c.window, 3.0 / hz)
         while time.monotonic() < end:
@@ -595,6 +599,12 @@ class PlantChecker(Node):
 def _rate(obs: Observations, seg: int) -> float | None:
     ts = [m.t for m in obs.states if m.seg == seg and m.key() is not None and m.key()[1] >= 1]
     return (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) >= 2 and ts[-1] > ts[0] else None
+
+
+def _source_time(info: dict) -> int | None:
+    """The writer's source timestamp of a message (ns), from rclpy's message info; None when the middleware gives 0."""
+    t = info.get("source_timestamp") if isinstance(info, dict) else None
+    return int(t) if t else None
 
 
 def _contract_part(q: QoSProfile) -> QoSProfile:

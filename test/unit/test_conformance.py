@@ -96,7 +96,9 @@ def test_reset_must_count_up():
     assert v.status == "FAIL"
     assert "answers trial=0 then trial=0" in v.evidence
     assert "expected 'trial=<k>'" in v.evidence
-    assert "call 4 was not answered within 5 s" in v.evidence
+    assert "not answered" not in v.evidence  # an unanswered call is reset_latency's fault
+    v = C.check_reset_latency(obs)
+    assert v.status == "FAIL" and "call 4 was not answered within 5 s" in v.evidence
 
 
 def test_one_reply_pairs_keys_within_a_segment():
@@ -196,3 +198,109 @@ def test_a_republished_step_in_a_probe_window_is_not_a_second_step():
     obs.states.append(C.Msg(3.0, 0, again.data))  # ... but outside any window it is a duplicate
     v = C.check_one_reply(obs)
     assert v.status == "FAIL" and "state [0, 1] came 2 times" in v.evidence
+
+
+# -- issue 18: a plant lost after a probe, reset latency, the order of a step's reply
+
+
+def _lost_at_bad_action(left: float | None) -> C.Observations:
+    """Lock-step, probed at step 1: stale probes answered, then bad-action probes a window apart; then silence."""
+    obs = _probed(2.3, applied=0)  # the stale_action window, passed: state [0, 2] at 2.3
+    probes = ((0, 2, -1), (0, 2, 2**31), (0, 2, 3), (0, 2), (0, 2, 1, 0))
+    obs.probes.append(C.Probe("bad_action", 0, 0, 2, 3.0, probes, 1, confirm=0, t1=4.25, t2=9.25))
+    for i, d in enumerate(probes):
+        obs.sent.append(C.Sent(3.0 + 0.25 * i, 0, d, "probe:bad_action"))
+    obs.sent.append(C.Sent(4.25, 0, (0, 2, 0), C.CONFIRM))
+    obs.stalls.append("no state [0, 3, …] within 5 s of action [0, 2, 0]")
+    obs.gave_up, obs.gave_up_on, obs.left = 14.25, obs.stalls[-1], left
+    return obs
+
+
+def test_a_plant_that_left_after_a_probe_fails_that_probe_rule_not_timing():
+    by = _by(_lost_at_bad_action(left=3.80))  # seen gone after [0, 2] (sent at 3.75), before [0, 2, 1, 0]
+    assert by["bad_action"].status == "FAIL", by["bad_action"].line()
+    assert by["bad_action"].evidence.startswith("the plant left the graph after the bad_action probe [0, 2] (seen "
+                                                "gone 0.05 s after it was sent")
+    assert by["timing"].status == "PASS" and by["stale_action"].status == "PASS"
+    assert by["republish"].status == "SKIP" and "left the graph after the bad_action probe" in by["republish"].evidence
+    assert [r for r, v in by.items() if v.status == "FAIL"] == ["bad_action"]
+
+
+def test_a_plant_silent_after_a_probe_but_listed_fails_that_probe_rule_naming_all_suspects():
+    v = _by(_lost_at_bad_action(left=None))["bad_action"]
+    assert v.status == "FAIL"
+    assert v.evidence.startswith("the plant stopped answering after the bad_action probes [0, 2, -1], ")
+    assert "[0, 2, 1, 0]: no state [0, 3, …] within 5 s" in v.evidence and "still on the graph" in v.evidence
+
+
+def test_a_stall_with_no_probe_since_the_last_message_stays_a_timing_fault():
+    obs = _lockstep_run([(-0.5, 0.0), (-0.49, 0.0)])
+    obs.sent.append(C.Sent(3.0, 0, (0, 1, 1), C.DRIVE))
+    obs.stalls.append("no state [0, 2, …] within 5 s of action [0, 1, 1]")
+    obs.gave_up, obs.left = 13.0, 3.1
+    assert C.lost_after_probe(obs) is None
+    by = _by(obs)
+    assert by["timing"].status == "FAIL" and "no state [0, 2, …] within 5 s" in by["timing"].evidence
+
+
+def test_a_realtime_plant_lost_inside_a_probe_window_is_the_probe_rule():
+    obs = C.Observations("/x", n_actions=3, mode=C.REALTIME)
+    _plant(obs)
+    obs.resets = [C.ResetCall(0, 0.0, True, "trial=0", answered=0.01)]
+    for step in range(6):  # 50 steps/s; the probes go out at 1.05, the plant's last state at 1.1
+        obs.states.append(C.Msg(1.0 + 0.02 * step, 0, (0, step, 0, -1 if step == 0 else 0, 0.0, 0.0)))
+    obs.probes.append(C.Probe("stale_action", 0, 0, 2, 1.05, ((1, 2, 2),), 2, 0, t1=1.5, t2=1.5))
+    obs.sent.append(C.Sent(1.05, 0, (1, 2, 2), "probe:stale_action"))
+    obs.stalls.append("no state after [0, 5, …] within 5 s (real-time)")
+    obs.gave_up, obs.left = 11.5, 1.3
+    by = _by(obs)
+    assert by["stale_action"].status == "FAIL" and "left the graph after the stale_action probe [1, 2, 2]" in \
+        by["stale_action"].evidence
+    assert by["timing"].status == "PASS"
+
+
+def test_reset_latency_warns_above_the_fraction_and_fails_beyond_the_timeout():
+    assert contract.RESET_LATENCY_WARN_FRACTION == 0.5  # docs/TOPICS.md says so
+    obs = _lockstep_run([(-0.5, 0.0), (-0.49, 0.0)])
+    obs.resets[0].answered = 0.01  # the start state came at 1.0: a latency of 1 s of 5
+    v = C.check_reset_latency(obs)
+    assert v.status == "PASS" and "at most 1 s (warning above 2.5 s, timeout 5 s)" in v.evidence
+    obs.states.append(C.Msg(13.0, 1, (1, 0, 0, -1, -0.4, 0.0)))
+    obs.resets.append(C.ResetCall(1, 10.0, True, "trial=1", answered=13.01))  # 3 s late (issue 18's plant)
+    v = C.check_reset_latency(obs)
+    assert v.status == "WARN", v.line()
+    assert "call 2: answered after 3.01 s, later than 0.5 of the timeout 5 s" in v.evidence
+    obs.timeout = 2.5  # the same plant for a learner with plant_timeout 2.5 s
+    v = C.check_reset_latency(obs)
+    assert v.status == "FAIL" and "later than the timeout 2.5 s (a learner with that plant_timeout aborts" in \
+        v.evidence
+    # The start state counts when it is the later one (the learner waits for it).
+    obs.timeout = 5.0
+    obs.resets[1].answered = 10.2
+    v = C.check_reset_latency(obs)
+    assert v.status == "WARN" and "call 2: its start state came after 3.00 s" in v.evidence
+    assert C.check_reset(obs).status == "PASS"
+
+
+def _timed(order: str) -> C.Observations:
+    """A lock-step run whose messages carry source timestamps: reward then state, or state then reward."""
+    obs = _lockstep_run([(-0.5, 0.0), (-0.49, 0.0), (-0.48, 0.0)])
+    base = 10**18
+    states = {m.key(): m for m in obs.states}
+    obs.states = [C.Msg(m.t, m.seg, m.data, base + 1000 * m.key()[1] + (0 if order == "state_first" else 10))
+                  for m in obs.states]
+    # Arrival order says nothing: the rewards arrive after the states in both records.
+    obs.rewards = [C.Msg(states[m.key()].t + 0.5, m.seg, m.data,
+                         base + 1000 * m.key()[1] + (10 if order == "state_first" else 0)) for m in obs.rewards]
+    return obs
+
+
+def test_reply_order_is_judged_by_source_timestamps_not_arrival():
+    v = C.check_reply_order(_timed("reward_first"))
+    assert v.status == "PASS" and "2 steps: each reward written before its state" in v.evidence
+    v = C.check_reply_order(_timed("state_first"))
+    assert v.status == "WARN", v.line()
+    assert "state [0, 1, 0, 1, -0.49, 0] was written 1e-05 ms before its reward [0, 1, -1]" in v.evidence
+    assert "(2 of 2 steps; by the writers' source timestamps)" in v.evidence
+    v = C.check_reply_order(_lockstep_run([(-0.5, 0.0), (-0.49, 0.0)]))  # no timestamps: not judged
+    assert v.status == "SKIP" and "no source timestamps" in v.evidence
