@@ -251,6 +251,8 @@ def check_reset_latency(obs: Observations) -> Verdict:
                             f" of the timeout {obs.timeout:g} s (a learner with that plant_timeout is close to "
                             "aborting the trial)")
     rule = contract.RULES["reset_latency"]
+    if not faults and all(c.answered is None for c in obs.resets):
+        return _skip("reset_latency", "no answer's time was recorded")
     if faults:
         return Verdict(rule, FAIL_, _faults(faults + warnings))
     if warnings:

@@ -14,6 +14,7 @@ All plants start at once, each in its own namespace; the checkers run a few at a
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -32,7 +33,7 @@ from sutton_rl.processes import start, stop_all  # noqa: E402
 ROOT = Path(__file__).resolve().parents[2]
 SUPPORT = ROOT / "test" / "support"
 sys.path.insert(0, str(SUPPORT))
-from broken_plants import FAULTS  # noqa: E402
+from broken_plants import ENDS_PLANT, FAULTS  # noqa: E402
 
 CLI = [sys.executable, "-m", "sutton_rl.apps.cli"]
 MC_BOUNDS = ["-p", "n_actions:=3", "-p", "low:=[-1.2,-0.07]", "-p", "high:=[0.5,0.07]"]
@@ -54,6 +55,12 @@ CORRECT = {
 }
 BROKEN = {f"broken_{f}": ([str(SUPPORT / "broken_plants.py"), "--ros-args", "-p", f"fault:={f}"], MC_BOUNDS)
           for f in FAULTS}
+#: Our plant answering its second reset 3 s late (issue 18): checked with the default timeout
+#: (5 s: a WARN above half of it) and with 2.5 s (a FAIL: a learner would abort the trial).
+LATE = [str(SUPPORT / "faulty_plants.py"), "--ros-args", "-p", "task:=mountain_car", "-p", "max_steps:=20",
+        "-p", "delay_reset:=1", "-p", "delay_s:=3.0"]
+SLOW = {"late_reset": (LATE, ["-p", "task:=mountain_car"]),
+        "late_reset_short": (LATE, ["-p", "task:=mountain_car", "-p", "timeout:=2.5"])}
 #: Checkers running at once (each a process with rclpy; the machine may have 2 cores).
 PARALLEL = 5
 
@@ -74,7 +81,7 @@ def checked(tmp_path_factory) -> dict[str, tuple[int, str, dict[str, str]]]:
     tmp = tmp_path_factory.mktemp("check_plant")
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     tag = os.getpid()
-    cases = {**CORRECT, **BROKEN}
+    cases = {**CORRECT, **BROKEN, **SLOW}
     plants = [start([sys.executable, *cmd, "-r", f"__ns:=/chk_{tag}_{name}"], tmp / f"{name}.plant.log",
                     env=env, cwd=ROOT) for name, (cmd, _) in cases.items()]
 
@@ -117,7 +124,7 @@ def test_a_contract_plant_passes_every_rule(checked, name):
     assert f": {mode}, 3 trials" in text.splitlines()[0]
 
 
-@pytest.mark.parametrize("fault", sorted(f for f in FAULTS if FAULTS[f][0]))
+@pytest.mark.parametrize("fault", sorted(f for f in FAULTS if FAULTS[f][0] and f not in ENDS_PLANT))
 def test_a_broken_plant_fails_its_rule_and_nothing_else(checked, fault):
     rule = FAULTS[fault][0]
     rc, text, got = checked[f"broken_{fault}"]
@@ -171,3 +178,43 @@ def test_a_bad_parameter_is_refused_in_one_line():
                           text=True, env=env, cwd=ROOT, timeout=60)
     assert proc.returncode == 2
     assert proc.stderr.strip() == "sutton-rl check-plant: policy = 'smart' is invalid: one of random, zero"
+
+
+
+def test_a_plant_that_dies_on_a_probe_fails_that_probe_rule_saying_it_left(checked):
+    """Issue 18: such a plant got PASS bad_action, then FAIL timing: no state [0, 4, …] within 5 s."""
+    result = checked["broken_crash_bad_action"]
+    rc, text, got = result
+    assert rc == 1 and sorted(r for r, s in got.items() if s == "FAIL") == ["bad_action"], _explain("crash", result)
+    line = next(ln for ln in text.splitlines() if ln.startswith("FAIL  bad_action"))
+    # It dies on [0, t] (the first malformed probe); the graph may show it gone only after the
+    # next probe went out (a window later), the other malformed one [0, t, 1, 0].
+    assert re.search(r"the plant left the graph after the bad_action probe \[0, \d+(, 1, 0)?\] \(seen gone", line), \
+        _explain("crash", result)
+    assert got["timing"] == "PASS" and got["republish"] == "SKIP", _explain("crash", result)
+
+
+def test_a_late_reset_warns_and_one_later_than_the_timeout_fails(checked):
+    result = checked["late_reset"]
+    rc, text, got = result
+    assert rc == 0 and got["reset_latency"] == "WARN", _explain("late_reset", result)
+    assert all(s in ("PASS", "INFO") for r, s in got.items() if r != "reset_latency"), _explain("late_reset", result)
+    assert re.search(r"call 2: (answered|its start state came) after 3\.\d\d s, later than 0\.5 of the timeout 5 s",
+                     text), _explain("late_reset", result)
+    result = checked["late_reset_short"]
+    rc, text, got = result
+    assert rc == 1 and sorted(r for r, s in got.items() if s == "FAIL") == ["reset_latency"], \
+        _explain("late_reset_short", result)
+    assert re.search(r"call 2: (answered|its start state came) after 3\.\d\d s, later than the timeout 2\.5 s",
+                     text), _explain("late_reset_short", result)
+
+
+def test_a_state_written_before_its_reward_warns_by_source_timestamps(checked):
+    result = checked["broken_state_first"]
+    rc, text, got = result
+    assert rc == 0 and got["reply_order"] == "WARN", _explain("state_first", result)
+    assert all(s in ("PASS", "INFO") for r, s in got.items() if r != "reply_order"), _explain("state_first", result)
+    line = next(ln for ln in text.splitlines() if ln.startswith("WARN  reply_order"))
+    assert "was written" in line and "before its reward" in line and "by the writers' source timestamps" in line
+    # ... and a plant that writes the reward first passes it (every correct plant above does too).
+    assert "each reward written before its state" in checked["contract_plant"][1]

@@ -42,7 +42,12 @@ FAULTS = {
     "wrong_applied": ("applied_action", "applied_action is the action index + 1 (mod 3)"),
     "beyond_bounds": ("", "x is published 0.5 lower: below -1.2 for much of the valley (a WARN, not a fault)"),
     "no_republish": ("", "a duplicate of the last action is dropped, its reply not published again (a WARN)"),
+    "crash_bad_action": ("bad_action", "it unpacks k, t, a = data unchecked: a malformed action such as [k, t] "
+                                       "raises and the plant process dies (leaves the graph)"),
+    "state_first": ("", "each step's state is published before its reward (a WARN of reply_order)"),
 }
+#: Faults that end the plant: the check stops there, so the rules it had not reached are SKIPped.
+ENDS_PLANT = {"crash_bad_action"}
 
 
 class BrokenPlant(Node):
@@ -91,6 +96,8 @@ class BrokenPlant(Node):
         return response
 
     def accept(self, data: list[int]) -> bool:
+        if self.fault == "crash_bad_action":
+            k, t, a = data  # no length check: [k, t] raises ValueError out of spin, and the process ends
         if len(data) != 3:
             return False
         if not self.running and not (self.fault == "after_end" and self.trial >= 0):
@@ -121,10 +128,13 @@ class BrokenPlant(Node):
             status = 3
         self.running = status == 0
         reward_step = self.step - 1 if self.fault == "reward_key" else self.step
-        self.pub_reward.publish(Float64MultiArray(data=[float(self.trial), float(reward_step), -1.0]))
         applied = (a + 1) % N_ACTIONS if self.fault == "wrong_applied" else a
         self.last = (a, status, applied, (reward_step, -1.0))  # kept for a duplicate of the action applied
-        self.publish_state(status, applied)
+        if self.fault == "state_first":
+            self.publish_state(status, applied)
+        self.pub_reward.publish(Float64MultiArray(data=[float(self.trial), float(reward_step), -1.0]))
+        if self.fault != "state_first":
+            self.publish_state(status, applied)
 
 
 def main(argv: list[str]) -> int:

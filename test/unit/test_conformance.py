@@ -304,3 +304,18 @@ def test_reply_order_is_judged_by_source_timestamps_not_arrival():
     assert "(2 of 2 steps; by the writers' source timestamps)" in v.evidence
     v = C.check_reply_order(_lockstep_run([(-0.5, 0.0), (-0.49, 0.0)]))  # no timestamps: not judged
     assert v.status == "SKIP" and "no source timestamps" in v.evidence
+
+
+def test_check_plant_refuses_its_parameters_in_the_ranges_its_descriptors_state():
+    """Issue 18, item 11: the config said 'seconds in (0, 3600]' while the descriptors refused below 0.001."""
+    from sutton_rl.plant_observations import RANGES, CheckConfig
+
+    for name, (low, high) in RANGES.items():
+        CheckConfig(**{name: low})
+        CheckConfig(**{name: high})  # both ends are allowed: the ranges are closed
+        word = "an integer" if isinstance(low, int) else "seconds"
+        below = low - 1 if isinstance(low, int) else low / 2
+        for bad in (below, high + 1, *(() if isinstance(low, int) else (math.nan,))):
+            shown = f"{low}, {high}" if isinstance(low, int) else f"{low:g}, {high:g}"
+            with pytest.raises(ValueError, match=rf"^{name} = .* is invalid: {word} in \[{shown}\]$"):
+                CheckConfig(**{name: bad})
