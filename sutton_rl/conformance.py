@@ -264,6 +264,8 @@ def check_reset_latency(obs: Observations) -> Verdict:
 
 def check_reply_order(obs: Observations) -> Verdict:
     """Per step: the reward's source timestamp is not after the state's (arrival order is no evidence)."""
+    if obs.states and check_one_reply(obs).status != PASS_:  # keys that do not pair say nothing of the order
+        return _skip("reply_order", "states and rewards do not pair one to one by key (see one_reply)")
     pairs = []
     for seg in sorted({m.seg for m in obs.states}):
         rewards: dict[tuple[int, int], Msg] = {}
@@ -272,7 +274,7 @@ def check_reply_order(obs: Observations) -> Verdict:
         states: dict[tuple[int, int], Msg] = {}
         for m in _first_copies(obs, obs.states, seg):
             states.setdefault(m.key(), m)
-        pairs += [(states[k], rewards[k]) for k in states if k in rewards]
+        pairs += [(states[k], rewards[k]) for k in states if k in rewards and k[1] >= 1]  # a start has no reward
     timed = [(s, r) for s, r in pairs if s.src is not None and r.src is not None]
     if not timed:
         why = "no step had both messages" if not pairs else "the middleware gave no source timestamps"

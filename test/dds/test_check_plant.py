@@ -131,7 +131,9 @@ def test_a_broken_plant_fails_its_rule_and_nothing_else(checked, fault):
     assert set(got) == {r.id for r in PLANT_RULES}, _explain(fault, checked[f"broken_{fault}"])
     failed = sorted(r for r, s in got.items() if s == "FAIL")
     assert failed == [rule], _explain(fault, checked[f"broken_{fault}"])
-    others = {r: s for r, s in got.items() if r != rule and s not in ("PASS", "INFO")}
+    # reply_order judges the pairs one_reply finds: with one_reply broken it is not judged.
+    skip = {"reply_order"} if rule == "one_reply" else set()
+    others = {r: s for r, s in got.items() if r != rule and s not in ("PASS", "INFO") and not (r in skip and s == "SKIP")}
     assert not others and rc == 1, _explain(fault, checked[f"broken_{fault}"])
 
 

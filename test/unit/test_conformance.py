@@ -302,6 +302,10 @@ def test_reply_order_is_judged_by_source_timestamps_not_arrival():
     assert v.status == "WARN", v.line()
     assert "state [0, 1, 0, 1, -0.49, 0] was written 1e-05 ms before its reward [0, 1, -1]" in v.evidence
     assert "(2 of 2 steps; by the writers' source timestamps)" in v.evidence
+    obs = _timed("reward_first")  # a reward keyed with the step before (one_reply's fault): not judged here
+    obs.rewards[1] = C.Msg(obs.rewards[1].t, 0, (0, 1, -1.0), obs.rewards[1].src)
+    v = C.check_reply_order(obs)
+    assert v.status == "SKIP" and "do not pair one to one by key (see one_reply)" in v.evidence
     v = C.check_reply_order(_lockstep_run([(-0.5, 0.0), (-0.49, 0.0)]))  # no timestamps: not judged
     assert v.status == "SKIP" and "no source timestamps" in v.evidence
 
