@@ -1,7 +1,9 @@
 """``sutton-rl analyze``: read recorded runs (MCAP), draw the paper's Figures 3-7.
 
 ``sutton-rl analyze LOGS... --out DIR`` reads recordings in the layout of docs/RECORDING.md
-(files, or directories searched recursively for ``*.mcap``) and writes, each as PNG and SVG
+(files, or directories searched recursively for ``*.mcap``; a sweep's output folder, or its
+``recordings/``, is read as its journal lists it: the recordings of its cells, every other
+file named as left out) and writes, each as PNG and SVG
 with a CSV of the numbers behind it:
 
 * ``curves``: steps (or cost) per trial against the trial number, mean over runs with a
@@ -42,6 +44,8 @@ from sutton_rl.mcap.reader import Log, LogError, load_logs
 from sutton_rl.results.curves import METRICS, SweepRow, best_alpha, learning_curves, summarize, sweep_row, sweep_table
 from sutton_rl.results.model import read_results
 from sutton_rl.results.plots import draw_value_surfaces, plot_best_alpha, plot_learning_curves, plot_sweep
+from sutton_rl.sweep.folder import folder_recordings, sweep_root
+from sutton_rl.sweep.spec import SweepError
 
 #: The figures the CLI can draw, in the order it draws them.
 FIGURES = ("curves", "sweep", "best_alpha", "value")
@@ -130,6 +134,28 @@ def completeness_lines(logs: Sequence[Log]) -> list[str]:
     return lines
 
 
+def sweep_folder_paths(paths: Sequence[str | Path]) -> list[str | Path]:
+    """``paths`` with each sweep folder (or its ``recordings/``) replaced by the recordings of its cells.
+
+    A sweep folder is read as its journal lists it (:func:`sutton_rl.sweep.folder.folder_recordings`:
+    no lock taken, nothing changed); every other ``*.mcap`` below it is named, in one line, as left out.
+    """
+    out: list[str | Path] = []
+    for p in paths:
+        root = sweep_root(p)
+        if root is None:
+            out.append(p)
+            continue
+        chosen, left, cells = folder_recordings(root)
+        print(f"sutton-rl analyze: {root} is a sweep folder: reading the recordings of the {len(cells)} cells its "
+              f"journal lists ({len(chosen)} files)")
+        if left:
+            print(f"sutton-rl analyze: left out {len(left)} files of {root} that are not recordings of those cells: "
+                  + ", ".join(str(q.relative_to(root)) for q in left), file=sys.stderr)
+        out += chosen
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``sutton-rl analyze``: returns 0, or 1 when no log could be read."""
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
@@ -144,8 +170,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"sutton-rl analyze: {exc}", file=sys.stderr)
             return 1
         results += [sweep_row(c, max_steps=caps.get(c.task)) for c in cells if c.runs]
+    try:
+        paths = sweep_folder_paths(args.logs)
+    except SweepError as exc:
+        print(f"sutton-rl analyze: {exc}", file=sys.stderr)
+        return 1
     errors: list[LogError] = []
-    logs = load_logs(args.logs, errors) if args.logs else []
+    logs = load_logs(paths, errors) if paths else []
     for err in errors:
         print(f"sutton-rl analyze: skipped {err}", file=sys.stderr)
     if not logs and not results:

@@ -49,7 +49,6 @@ import argparse
 import contextlib
 import json
 import math
-import shutil
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
@@ -58,16 +57,25 @@ from typing import Any
 
 from sutton_rl.core.config import ConfigError
 from sutton_rl.experiment import resolve_config
+from sutton_rl.files import WriteFailed
+from sutton_rl.folder_lock import FolderBusy, FolderLock
 from sutton_rl.results.model import CellResult, best_alphas, format_best_table, summarise, write_results
 from sutton_rl.sweep.execute import Backend, Progress, SweepRun, execute
 from sutton_rl.sweep.fast import FastBackend
-from sutton_rl.sweep.journal import JOURNAL_NAME, Journal
+from sutton_rl.sweep.folder import OWN_FILES, RECORDINGS, STALE, FolderError, SweepFolder
+from sutton_rl.sweep.journal import LOCK_PROGRAM, Journal
 from sutton_rl.sweep.plan import plan
+from sutton_rl.sweep.size import OVERRIDE, refusal, sweep_size
 from sutton_rl.sweep.spec import ERROR_MEASURES, SweepConfig, SweepError, load_sweep
 
 PROG = "sutton-rl sweep"
-EXIT_USAGE = 2
-EXIT_FAILED = 1
+#: Exit statuses (``sutton-rl sweep --help`` lists them).
+EXIT_OK = 0
+EXIT_FAILED = 1  # the sweep stopped: a journal that does not check out, a run that kept aborting, a backend error
+EXIT_USAGE = 2  # refused before anything ran: a bad file or option, too large, a busy folder, a file in the way
+EXIT_WRITE = 3  # an output could not be written (a full disk...): one line names path, free bytes and what
+#: --plan lists the cells themselves up to this many (the counts always).
+PLAN_LIST_MAX = 1000
 
 
 class ModeUnavailable(RuntimeError):
@@ -126,10 +134,29 @@ def _graph(args: argparse.Namespace, sweep: SweepConfig, recordings: Path | None
 BACKENDS: dict[str, Callable[[argparse.Namespace, SweepConfig, Path | None], Backend]] = {
     "fast": _fast, "graph": _graph}
 
-#: Files this command writes into the output directory (what ``--fresh`` removes, with the
-#: ``*.mcap`` files in ``recordings/``).
-OWN_FILES = (JOURNAL_NAME, "results.csv", "best_alpha.csv", "results.json", "sweep.yaml")
-RECORDINGS = "recordings"
+
+HELP_EPILOG = """\
+the output folder (--out, default runs/<sweep name>):
+  journal.jsonl  every completed run, one line each, appended and fsync'ed; each line carries
+                 a checksum of its content (a line changed by hand or damaged is refused,
+                 naming its line). The same command resumes from it (--resume, the default):
+                 nothing completed is run again, the results equal an uninterrupted sweep's.
+  manifest.json  the files this sweep wrote and the cells of its plan.
+  sutton_rl.lock held (flock) by the running sweep: a second sweep on the folder is refused,
+                 naming the holder's PID and host. Readers (sutton-rl analyze) take no lock.
+  results.csv, best_alpha.csv, results.json, sweep.yaml, figures/, recordings/ (one MCAP
+                 per cell); recordings of cells no longer in the plan are moved to stale/.
+--fresh removes only the files manifest.json lists (what this sweep wrote), nothing else;
+  a file that is not the sweep's where it would write an output is refused, not overwritten.
+  A folder of an older version (journal format 1) is adopted: its files of the project's
+  own names count as the sweep's; the journal is upgraded to format 2.
+a sweep larger than %(cells)s cells, %(runs)s runs, the free memory or (recording) the
+  free disk is refused before it starts; --plan prints the sizes; %(override)s lifts it.
+exit status: 0 done; 1 the sweep stopped (a journal that does not check out, a run that
+  kept aborting, a backend error); 2 refused before anything ran (a bad file or option,
+  too large, a busy folder, a file in the way); 3 an output could not be written (e.g. a
+  full disk; one line names the path, the free bytes and what; resume after freeing space).
+"""
 
 
 def _positive_int(text: str) -> int:
@@ -144,7 +171,12 @@ def _positive_int(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line of ``sutton-rl sweep``."""
-    p = argparse.ArgumentParser(prog=PROG, description="Run a lambda-alpha sweep (resumable).")
+    from sutton_rl.sweep.size import MAX_CELLS, MAX_RUNS
+
+    p = argparse.ArgumentParser(prog=PROG, description="Run a lambda-alpha sweep (resumable).",
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=HELP_EPILOG % {"cells": f"{MAX_CELLS:,}", "runs": f"{MAX_RUNS:,}",
+                                                      "override": OVERRIDE})
     p.add_argument("file", nargs="?", help="sweep file, e.g. config/sweep_figure6_mountain_car.yaml")
     p.add_argument("--out", help="output directory (default: runs/<sweep name>)")
     p.add_argument("--threads", type=_positive_int, default=None, help="cores to use (default: all)")
@@ -152,7 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--resume", dest="fresh", action="store_false", default=False,
                    help="continue from the journal in the output directory (default)")
     g.add_argument("--fresh", dest="fresh", action="store_true",
-                   help="discard the journal and results in the output directory first")
+                   help="first remove the files this sweep wrote into the output directory (those its "
+                        "manifest.json lists: journal, results, recordings, figures); other files stay")
     p.add_argument("--mode", choices=sorted(BACKENDS), default="fast", help="execution backend (default: fast)")
     pg = p.add_mutually_exclusive_group()
     pg.add_argument("--pairs", type=_positive_int, default=None,
@@ -171,7 +204,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--record", dest="record", action="store_true", default=None,
                    help="record every trial as MCAP in DIR/recordings (default: the sweep file's record, true)")
     r.add_argument("--no-record", dest="record", action="store_false", help="do not record")
-    p.add_argument("--plan", action="store_true", help="print the cells and run counts, run nothing")
+    p.add_argument("--plan", action="store_true",
+                   help="print the cells, runs, an upper bound of agent-steps, memory and MCAP bytes; run nothing")
+    p.add_argument(OVERRIDE, dest="allow_large", action="store_true",
+                   help="run a sweep larger than the cell or run limit, the free memory or disk")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--no-figures", dest="figures", action="store_false", help="do not draw the figures")
     return p
@@ -198,24 +234,35 @@ def _ros_args(argv: list[str]) -> tuple[str, ...]:
     return tuple(out)
 
 
-def _figures(out: Path, sweep: SweepConfig, results: Sequence[CellResult]) -> str:
+def _figures(folder: SweepFolder, sweep: SweepConfig, results: Sequence[CellResult]) -> str:
     """Draw Figures 6 and 7 from the results with :mod:`sutton_rl.results.plots`; say what was drawn.
 
     The sweep's own numbers are handed over (the figures otherwise come from MCAP recordings),
     so the figures show exactly the table printed here, best α included (one rule:
-    :func:`~sutton_rl.results.model.best_alphas`).
+    :func:`~sutton_rl.results.model.best_alphas`).  A file in ``figures/`` that the sweep did
+    not write and that a figure would replace keeps the figures from being drawn.
     """
     try:
         from sutton_rl.results import plots
         from sutton_rl.results.curves import sweep_row
     except ModuleNotFoundError as exc:
         return f"figures: not drawn ({exc.name} is not installed)"
+    out = folder.out
+    fig_dir = out / "figures"
+    tasks = {t.label for t in sweep.tasks}
+    names = {"best_alpha.png", "best_alpha.svg", "best_alpha.csv"} | {
+        f"sweep_{t}.{ext}" for t in tasks for ext in ("png", "svg", "csv")}
+    foreign = sorted(n for n in names if (fig_dir / n).exists() and not folder.owns(f"figures/{n}"))
+    if foreign:
+        return (f"figures: not drawn: {fig_dir / foreign[0]} is not a file this sweep wrote; move it away and run "
+                "the same command again to draw them")
     cap = {t.label: t.max_steps for t in sweep.tasks}
     table = [sweep_row(r, max_steps=cap[r.task], incomplete_runs=sweep.runs - r.runs) for r in results if r.runs]
-    fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
+    folder.claim(f"figures/{n}" for n in names)
     written = plots.plot_sweep(table, fig_dir)
     written += plots.plot_best_alpha(best_alphas(results), fig_dir, table)
+    folder.claim(f"figures/{Path(p).name}" for p in written)
     return f"figures: {len(written)} files in {fig_dir}"
 
 
@@ -245,42 +292,97 @@ def run_sweep(args: argparse.Namespace, sweep: SweepConfig,
     ``on_batch(done_so_far, progress)`` is called after every batch (the node serves its
     services and publishes its progress there).
     """
-    cells = plan(sweep)
-    if args.plan:
-        for c in cells:
-            print(c.key)
-        print(f"{len(cells)} cells x {sweep.runs} runs = {len(cells) * sweep.runs} runs")
-        return 0
     out = Path(args.out) if args.out else Path("runs") / sweep.name
     record = sweep.record if args.record is None else args.record
+    size = sweep_size(sweep, record)
+    too_large = None if getattr(args, "allow_large", False) else refusal(size, out)
+    if args.plan:
+        return _print_plan(sweep, size, too_large)
+    if too_large:
+        print(f"{PROG}: {too_large}", file=sys.stderr)
+        return EXIT_USAGE
+    cells = plan(sweep)
     recordings = out / RECORDINGS if record else None
     args.out_path = out
+    try:
+        lock = FolderLock(out, LOCK_PROGRAM)
+    except FolderBusy as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    with lock:
+        try:
+            return _run_locked(args, sweep, cells, out, record, recordings, lock, on_batch)
+        except WriteFailed as exc:  # a full disk, a quota: one line, the journal keeps what completed
+            print(f"{PROG}: {exc}", file=sys.stderr)
+            return EXIT_WRITE
+        except SweepError as exc:
+            print(f"{PROG}: {exc}", file=sys.stderr)
+            return EXIT_FAILED
+        except OSError as exc:  # e.g. a recording that could not be written
+            from sutton_rl.files import describe_failure
+
+            where = getattr(exc, "filename", None) or out
+            print(f"{PROG}: {describe_failure(where, 'the sweep output', exc)}", file=sys.stderr)
+            return EXIT_WRITE
+
+
+def _print_plan(sweep: SweepConfig, size: Any, too_large: str | None) -> int:
+    """``--plan``: the counts and bounds (the cells themselves when there are few), without building a large plan."""
+    if size.cells <= PLAN_LIST_MAX and not too_large:
+        for c in plan(sweep):
+            print(c.key)
+    print(f"{size.cells} cells x {sweep.runs} runs = {size.runs} runs")
+    print(f"plan: {size.describe()}")
+    if too_large:
+        print(f"{PROG}: {too_large}", file=sys.stderr)
+        return EXIT_USAGE
+    return EXIT_OK
+
+
+def _run_locked(args: argparse.Namespace, sweep: SweepConfig, cells: list, out: Path, record: bool,
+                recordings: Path | None, lock: FolderLock,
+                on_batch: Callable[[SweepRun, Progress | None], None] | None) -> int:
+    """The sweep, once the folder's lock is held: folder checks, journal, execution, results."""
+    folder = SweepFolder(out, sweep.name)
+    keys = [c.key for c in cells]
     try:
         backend = BACKENDS[args.mode](args, sweep, recordings)
     except ModeUnavailable as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except SweepError as exc:  # e.g. no worker pair became ready
-        print(f"{PROG}: {exc}", file=sys.stderr)
-        return EXIT_FAILED
-    if args.fresh:
-        for name in OWN_FILES:
-            (out / name).unlink(missing_ok=True)
-        for f in sorted((out / RECORDINGS).glob("*.mcap")):
-            f.unlink()
-    try:
-        with contextlib.closing(backend), Journal(out, sweep.name, recording=record) as journal:
+    with contextlib.closing(backend):
+        if args.fresh:
+            removed, kept = folder.fresh()
+            print(f"--fresh: removed {removed} files this sweep wrote in {out}"
+                  + (f"; kept {len(kept)} other files ({', '.join(kept[:5])}{', ...' if len(kept) > 5 else ''})"
+                     if kept else ""))
+        try:
+            folder.check_outputs(keys, record)
+        except FolderError as exc:
+            print(f"{PROG}: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        folder.claim(OWN_FILES)
+        with Journal(out, sweep.name, recording=record, lock=lock) as journal:
+            if folder.adopted or journal.upgraded:
+                print(f"adopted {out}: written before the manifest (journal format 1); its files of the project's own "
+                      f"names are this sweep's, listed in manifest.json; journal upgraded to format 2")
+            folder.set_cells(keys)
+            moved = folder.tidy_recordings(keys, {o.cell for o in journal.records})
+            if moved:
+                print(f"moved {len(moved)} recordings of cells not in this sweep's plan to {out / STALE}: "
+                      + ", ".join(moved))
             if sweep.source:
-                shutil.copyfile(sweep.source, out / "sweep.yaml")
+                from sutton_rl.files import atomic_write_bytes
+
+                atomic_write_bytes(out / "sweep.yaml", Path(sweep.source).read_bytes(), "the sweep file's copy")
             progress = None if args.quiet else Progress(len(cells) * sweep.runs,
                                                         label=sweep.name + getattr(backend, "progress_note", ""))
             done = execute(sweep, backend, journal, progress,
                            on_batch=None if on_batch is None else (lambda run: on_batch(run, progress)))
             if progress is not None:
                 progress.finish()
-    except SweepError as exc:
-        print(f"{PROG}: {exc}", file=sys.stderr)
-        return EXIT_FAILED
+        for sub in (RECORDINGS, "graph_logs"):
+            folder.claim_dir(sub)
     results = summarise(done.cells, done.outcomes, sweep.runs)
     best = best_alphas(results)
     paths = write_results(out, sweep, results, best, done)
@@ -307,10 +409,11 @@ def run_sweep(args: argparse.Namespace, sweep: SweepConfig,
         deleted = len(getattr(backend, "deleted_files", ()))
         print(f"recordings: {n_files} MCAP files in {recordings}"
               + (f" ({deleted} left by an interrupted attempt deleted and re-recorded)" if deleted else ""))
-        print(f"learning curves and value surfaces (Figures 3-5): sutton-rl analyze {recordings} --out {out / 'figures'}")
+        print(f"learning curves and value surfaces (Figures 3-5) of this sweep's cells only (the recordings its "
+              f"journal lists): sutton-rl analyze {out} --out {out / 'analysis'}")
     if args.figures:
-        print(_figures(out, sweep, results))
-    return 0
+        print(_figures(folder, sweep, results))
+    return EXIT_OK
 
 
 # ============================================================================ the node
@@ -343,6 +446,7 @@ class ManagerParams:
     plan: bool = False
     quiet: bool = False
     figures: bool = True
+    allow_large: bool = False
 
     def __post_init__(self) -> None:
         """Check every field; ``ValueError`` names the parameter, its value and what is allowed."""
@@ -373,7 +477,7 @@ class ManagerParams:
             file=self.sweep, out=self.out or None, threads=self.threads or None, fresh=self.fresh, mode=self.mode,
             pairs=self.pairs or None, namespaces=self.namespaces or None, discover=self.discover,
             ray=self.ray or None, trial_timeout=self.trial_timeout, record=self.record, plan=self.plan,
-            quiet=self.quiet, figures=self.figures, ros_args=tuple(ros_args))
+            quiet=self.quiet, figures=self.figures, allow_large=self.allow_large, ros_args=tuple(ros_args))
 
 
 #: Parameter name -> description (types and defaults come from :class:`ManagerParams`;
@@ -384,7 +488,8 @@ PARAMETER_DOCS: dict[str, str] = {
     "out": "output directory (empty: runs/<sweep name>)",
     "mode": "execution backend: fast (batched in-process runner) or graph (plant/learner node pairs)",
     "threads": "fast mode: cores to use (0: all)",
-    "fresh": "discard the journal and results in the output directory first (false: resume)",
+    "fresh": "first remove the files this sweep wrote into the output directory, those its manifest.json lists "
+             "(false: resume)",
     "record": "record every trial as MCAP in <out>/recordings (default: the sweep file's record)",
     "pairs": "graph mode: start this many local plant/learner pairs /w0, /w1, ... (0: none)",
     "namespaces": "graph mode: comma-separated namespaces of running pairs, e.g. /hostA/p0,/hostB/p0",
@@ -392,7 +497,8 @@ PARAMETER_DOCS: dict[str, str] = {
     "ray": "fast mode on Ray: local (a Ray instance started here), auto, HOST:PORT or ray://HOST:PORT "
            "(a running cluster); empty: no Ray",
     "trial_timeout": "graph mode: seconds without a trial summary (plus max_steps/200) before a pair is given up",
-    "plan": "print the cells and run counts, run nothing",
+    "plan": "print the cells, runs, an upper bound of agent-steps, memory and MCAP bytes; run nothing",
+    "allow_large": "run a sweep larger than the cell or run limit, the free memory or disk",
     "quiet": "no progress line",
     "figures": "draw Figures 6 and 7 at the end",
 }

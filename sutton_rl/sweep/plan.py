@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -128,20 +129,28 @@ class RunOutcome:
         return bool((self.ended == ABORTED).any())
 
     def to_json(self) -> str:
-        """One journal line (no newline)."""
-        d = {
+        """One journal line (no newline, no checksum: :mod:`sutton_rl.sweep.journal` adds it)."""
+        return json.dumps(self.to_dict())
+
+    def to_dict(self) -> dict[str, Any]:
+        """The journal line's fields."""
+        d: dict[str, Any] = {
             "cell": self.cell, "fp": self.fingerprint, "run": self.run, "seed": self.seed,
             "steps": [int(v) for v in self.steps], "returns": [float(v) for v in self.returns],
             "ended": [int(v) for v in self.ended], "finite": bool(self.finite),
         }
         if self.errors is not None:  # JSON has no NaN: a trial not run (diverged) is null
             d["errors"] = [float(v) if np.isfinite(v) else None for v in self.errors]
-        return json.dumps(d)
+        return d
 
     @classmethod
     def from_json(cls, line: str) -> RunOutcome:
         """Parse a journal line written by :meth:`to_json`."""
-        d = json.loads(line)
+        return cls.from_dict(json.loads(line))
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RunOutcome:
+        """The outcome of a journal line's fields (other keys, e.g. the checksum, are ignored)."""
         return cls(
             cell=d["cell"], fingerprint=d["fp"], run=int(d["run"]), seed=int(d["seed"]),
             steps=np.asarray(d["steps"], dtype=np.int64), returns=np.asarray(d["returns"], dtype=np.float64),

@@ -161,7 +161,11 @@ class SweepConfig:
             check_agent_value("lambda", lam, "lambdas[]")
         if [lam for lam, _ in self.alphas] != list(self.lambdas):
             _fail("alphas", dict(self.alphas), f"one list of alphas for each lambda in {list(self.lambdas)}")
+        checked: set[int] = set()  # a plain list is one tuple shared by every λ: check it once
         for lam, values in self.alphas:
+            if id(values) in checked:
+                continue
+            checked.add(id(values))
             self._check_grid(f"alphas[lambda={lam!r}]", values)
             for a in values:
                 check_agent_value("alpha", a, f"alphas[lambda={lam!r}][]")
