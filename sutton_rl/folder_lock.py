@@ -21,6 +21,8 @@ import socket
 from pathlib import Path
 from typing import IO
 
+from sutton_rl.files import WriteFailed, describe_failure
+
 #: The lock file inside a locked folder.
 LOCK_NAME = "sutton_rl.lock"
 
@@ -48,10 +50,14 @@ class FolderLock:
                 raise FolderBusy(f"{self.directory} is in use by {holder} (lock {self.path}); wait for it to end "
                                  "or use another output folder") from None
             raise FolderBusy(f"cannot lock {self.path}: {exc.strerror or exc}") from None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "program": program}) + "\n")
-        fh.flush()
+        try:
+            fh.seek(0)
+            fh.truncate()
+            fh.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "program": program}) + "\n")
+            fh.flush()
+        except OSError as exc:  # e.g. a full disk: the lock is held, but it could not say by whom
+            fh.close()
+            raise WriteFailed(describe_failure(self.path, "the folder's lock file", exc)) from None
         self._fh: IO[str] | None = fh
 
     @property

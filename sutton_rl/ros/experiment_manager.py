@@ -381,8 +381,8 @@ def _run_locked(args: argparse.Namespace, sweep: SweepConfig, cells: list, out: 
                            on_batch=None if on_batch is None else (lambda run: on_batch(run, progress)))
             if progress is not None:
                 progress.finish()
-        for sub in (RECORDINGS, "graph_logs"):
-            folder.claim_dir(sub)
+        folder.claim_recordings(keys)
+        folder.claim_logs()
     results = summarise(done.cells, done.outcomes, sweep.runs)
     best = best_alphas(results)
     paths = write_results(out, sweep, results, best, done)

@@ -192,11 +192,18 @@ class SweepFolder:
         self.cells = list(cell_keys)
         self.save()
 
-    def claim_dir(self, sub: str) -> None:
-        """Claim every file in ``sub`` (e.g. ``recordings``, ``graph_logs``) not claimed yet that the sweep wrote there."""
-        d = self.out / sub
+    def claim_recordings(self, cell_keys: Iterable[str]) -> None:
+        """Claim the recordings of ``cell_keys`` in ``recordings/`` (written by the sweep's backend)."""
+        rec = self.out / RECORDINGS
+        if rec.is_dir():
+            labels = {sanitize_label(k) for k in cell_keys}
+            self.claim(f"{RECORDINGS}/{p.name}" for p in rec.iterdir() if p.is_file() and _of(p.name, labels))
+
+    def claim_logs(self) -> None:
+        """Claim the files of ``graph_logs/`` (the logs of the pairs the sweep started)."""
+        d = self.out / "graph_logs"
         if d.is_dir():
-            self.claim(f"{sub}/{p.name}" for p in d.iterdir() if p.is_file())
+            self.claim(f"graph_logs/{p.name}" for p in d.iterdir() if p.is_file())
 
 
 def sweep_root(path: str | Path) -> Path | None:

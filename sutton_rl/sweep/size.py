@@ -24,15 +24,16 @@ MAX_RUNS = 10_000_000
 #: The override flag every refusal names.
 OVERRIDE = "--allow-large"
 
-#: Memory per run held by the manager (its journal record and its outcome: numpy arrays and
-#: the objects around them), bytes, plus per trial (steps int64, returns float64, ended int8,
-#: twice: the journal's records and the outcomes).  Measured: ~1.1 KiB + 34 B/trial.
-RUN_BYTES, TRIAL_BYTES = 2048, 64
-#: Memory per cell (its Cell, experiment config and fingerprint): measured ~3 KiB.
-CELL_BYTES = 8192
-#: MCAP bytes per agent-step of a recording (the trajectory's state, action and reward rows)
-#: and per trial (its summary message), upper bounds of what the writer measured.
-STEP_BYTES, TRIAL_MCAP_BYTES = 64, 512
+#: Memory the manager holds per run (its journal record, its outcome, the journal's index:
+#: numpy arrays and the objects around them) and per trial, bytes; and per cell (its Cell,
+#: experiment and fingerprint).  Measured with tracemalloc (2026-12-24, Figure 6 mountain car):
+#: 593 B per cell, 2,177 B per run of 20 trials (34 B of it per trial); rounded up here.
+RUN_BYTES, TRIAL_BYTES, CELL_BYTES = 2048, 64, 2048
+#: MCAP bytes per agent-step of a recording and per trial.  Measured: config/sweep_small.yaml
+#: recorded 2,940,893 bytes for 143,303 agent-steps (20.5 B a step, summaries, snapshots and
+#: index included); docs/SWEEPS.md's Figure 6 sweep 1.2 GB for 76.3 M (15.7 B).  The bound of
+#: the recording is these times the upper bound of agent-steps (every trial to max_steps).
+STEP_BYTES, TRIAL_MCAP_BYTES = 20, 64
 
 
 @dataclass(frozen=True)
