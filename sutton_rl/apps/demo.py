@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -22,6 +23,7 @@ import numpy as np
 
 from sutton_rl.core.records import END_NAMES
 from sutton_rl.experiment import ExperimentConfig, find_config, load_experiment
+from sutton_rl.folder_lock import FolderBusy, FolderLock
 
 BARS = " ▁▂▃▄▅▆▇█"
 
@@ -75,7 +77,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.trials < 1:
         ap.error(f"--trials {args.trials}: at least 1")
     out = Path(args.out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    try:  # one writer per folder: held until main returns (the kernel releases it however the demo ends)
+        _folder_lock = FolderLock(out, "sutton-rl demo")
+    except FolderBusy as exc:
+        print(f"sutton-rl demo: {exc}", file=sys.stderr)
+        return 2
     exp = _experiment(args)
     print(f"sutton_rl demo: {exp.task.name}, {args.trials} trials, seed {args.seed}, Sarsa(lambda) "
           f"alpha={exp.agent.alpha} lambda={exp.agent.lam} trace={exp.agent.trace}, "

@@ -349,3 +349,13 @@ def test_a_full_tmpfs_while_journaling_is_one_line_and_the_resume_is_exact(tmp_p
         assert _results(out) == _results(straight)
     finally:
         subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+def test_the_demo_refuses_a_folder_another_writer_holds(tmp_path, capsys):
+    from sutton_rl.apps import demo
+    from sutton_rl.folder_lock import FolderLock
+
+    with FolderLock(tmp_path / "demo", "sutton-rl sweep"):
+        assert demo.main(["--out", str(tmp_path / "demo"), "--inprocess", "--trials", "1"]) == 2
+    (line,) = _err_lines(capsys)
+    assert f"PID {os.getpid()} on host {socket.gethostname()}" in line, line
