@@ -304,6 +304,7 @@ def run_sweep(args: argparse.Namespace, sweep: SweepConfig,
     cells = plan(sweep)
     recordings = out / RECORDINGS if record else None
     args.out_path = out
+    new_folder = not out.exists()
     try:
         lock = FolderLock(out, LOCK_PROGRAM)
     except FolderBusy as exc:
@@ -311,7 +312,12 @@ def run_sweep(args: argparse.Namespace, sweep: SweepConfig,
         return EXIT_USAGE
     with lock:
         try:
-            return _run_locked(args, sweep, cells, out, record, recordings, lock, on_batch)
+            status = _run_locked(args, sweep, cells, out, record, recordings, lock, on_batch)
+            if status == EXIT_USAGE and new_folder:  # refused before anything ran: leave no folder behind
+                with contextlib.suppress(OSError):
+                    lock.path.unlink()
+                    out.rmdir()
+            return status
         except WriteFailed as exc:  # a full disk, a quota: one line, the journal keeps what completed
             print(f"{PROG}: {exc}", file=sys.stderr)
             return EXIT_WRITE
@@ -328,7 +334,9 @@ def run_sweep(args: argparse.Namespace, sweep: SweepConfig,
 
 def _print_plan(sweep: SweepConfig, size: Any, too_large: str | None) -> int:
     """``--plan``: the counts and bounds (the cells themselves when there are few), without building a large plan."""
-    if size.cells <= PLAN_LIST_MAX and not too_large:
+    from sutton_rl.sweep.size import MAX_RUNS
+
+    if size.cells <= PLAN_LIST_MAX and size.runs <= MAX_RUNS:  # plan() draws every run's seed
         for c in plan(sweep):
             print(c.key)
     print(f"{size.cells} cells x {sweep.runs} runs = {size.runs} runs")
