@@ -24,6 +24,16 @@ signal follows the *thread* that started the child: start such children from a t
 that lives as long as they should (graph mode starts its pairs from the sweep's own
 thread).  On other systems the option does nothing (:data:`PARENT_DEATH_SIGNAL` is None);
 pairs on other hosts are not our children at all (graph mode's lease covers them).
+``pass_fds`` hands the child open files of ours (a lock: the demo's domain lock is shared
+by its children, so it is released only when the last of them has exited, not when the
+demo is SIGKILLed, :mod:`sutton_rl.ros.domain`).
+
+**Ending in order when we are signalled.**  :class:`StopSignals` turns the first SIGINT,
+SIGTERM or SIGHUP into :class:`Stopped` (a ``KeyboardInterrupt``) in the main thread, so
+``finally`` blocks stop the children by PID instead of the default action ending us
+(SIGTERM, SIGHUP) with the children left to the parent-death signal alone; later signals
+change nothing, and :meth:`StopSignals.held` puts off the first one until
+a block (the ordered stop itself) is over.
 """
 
 from __future__ import annotations
@@ -34,10 +44,13 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
-from typing import IO
+from types import FrameType
+from typing import IO, Any
 
 #: Seconds a child gets between SIGINT and SIGKILL unless the caller says otherwise.
 DEFAULT_GRACE_S = 5.0
@@ -79,10 +92,11 @@ class Child:
     """A process started by :func:`start`; use it as a context manager or call :meth:`stop`."""
 
     def __init__(self, cmd: Sequence[str], log: str | Path | None = None, *, env: Mapping[str, str] | None = None,
-                 cwd: str | Path | None = None, die_with_parent: bool = False) -> None:
+                 cwd: str | Path | None = None, die_with_parent: bool = False, pass_fds: Sequence[int] = ()) -> None:
         """Start ``cmd`` in a new session, its output to ``log`` (see the module docstring).
 
         ``die_with_parent``: the child gets :data:`PARENT_DEATH_SIGNAL` when this process dies.
+        ``pass_fds``: file descriptors of ours the child inherits (as ``subprocess.Popen``'s).
         """
         self.cmd = [str(c) for c in cmd]
         self.log_path = None if log is None else Path(log)
@@ -94,6 +108,7 @@ class Child:
             self.proc = subprocess.Popen(self.cmd, stdout=self._log, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, start_new_session=True,
                                          env=None if env is None else dict(env), cwd=cwd,
+                                         pass_fds=tuple(pass_fds),
                                          preexec_fn=_parent_death_hook() if die_with_parent else None)
         except BaseException:
             self._log.close()
@@ -168,9 +183,9 @@ class Child:
 
 
 def start(cmd: Sequence[str], log: str | Path | None = None, *, env: Mapping[str, str] | None = None,
-          cwd: str | Path | None = None, die_with_parent: bool = False) -> Child:
-    """Start ``cmd`` as a :class:`Child` (own session, output to ``log``; ``die_with_parent``: see the module docstring)."""
-    return Child(cmd, log, env=env, cwd=cwd, die_with_parent=die_with_parent)
+          cwd: str | Path | None = None, die_with_parent: bool = False, pass_fds: Sequence[int] = ()) -> Child:
+    """Start ``cmd`` as a :class:`Child` (own session, output to ``log``; the options: see the module docstring)."""
+    return Child(cmd, log, env=env, cwd=cwd, die_with_parent=die_with_parent, pass_fds=pass_fds)
 
 
 def stop_all(children: Iterable[Child], grace: float = DEFAULT_GRACE_S, sig: int = signal.SIGINT) -> list[int]:
@@ -191,3 +206,66 @@ def stop_all(children: Iterable[Child], grace: float = DEFAULT_GRACE_S, sig: int
     for c in kids:
         c._finish()
     return [c.proc.returncode for c in kids]  # type: ignore[misc]  # all waited for
+
+
+class Stopped(KeyboardInterrupt):
+    """The stop signal :class:`StopSignals` turned into an exception (``signum``; ``name``: ``SIGTERM``)."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = int(signum)
+        self.name = signal.Signals(self.signum).name
+        super().__init__(self.name)
+
+    @property
+    def exit_status(self) -> int:
+        """The shell's status for a program ended by this signal: 128 + its number (130 for SIGINT)."""
+        return 128 + self.signum
+
+
+class StopSignals:
+    """SIGINT, SIGTERM and SIGHUP as :class:`Stopped` in the main thread, for the lifetime of a ``with`` block.
+
+    The first signal raises (at once, or when the outermost :meth:`held` block ends); later
+    ones change nothing, so a second Ctrl-C cannot cut the ordered stop short.  Outside the
+    main thread nothing is installed.  The previous handlers are put back at the end.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+    def __init__(self) -> None:
+        #: The first signal that came (None: none yet).
+        self.signum: int | None = None
+        self._raised = False
+        self._held = 0
+        self._previous: dict[int, Any] = {}
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        """The handler: remember the first signal and raise it unless held (later ones change nothing)."""
+        if self.signum is None:
+            self.signum = signum
+            if not self._held:
+                self._raised = True
+                raise Stopped(signum)
+
+    @contextmanager
+    def held(self) -> Iterator[None]:
+        """A block the first signal does not interrupt: it is raised when the block ends instead."""
+        self._held += 1
+        try:
+            yield
+        finally:
+            self._held -= 1
+            if not self._held and self.signum is not None and not self._raised:
+                self._raised = True
+                raise Stopped(self.signum)
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        self._previous.clear()

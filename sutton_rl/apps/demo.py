@@ -9,19 +9,28 @@ in-process runner and checks that it took exactly the same steps (the determinis
 contract of docs/PAPER.md).
 
 Without ROS 2 (no rclpy) it says so and runs the in-process learner only.
+
+SIGINT (Ctrl-C), SIGTERM and SIGHUP end it in order (the processes stopped by their PIDs,
+the learner first), with one line naming what was kept (the recording, the weights, the
+figures, the logs written by this run) and the shell's status for that signal, 128 + its
+number (130 for Ctrl-C).  If the demo itself is killed (SIGKILL), its processes get SIGTERM
+from the kernel and end on their own (docs/RECORDING.md, "Stopping the demo").
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from sutton_rl.core.records import END_NAMES
 from sutton_rl.experiment import ExperimentConfig, find_config, load_experiment
+from sutton_rl.processes import Stopped, StopSignals
 
 BARS = " ▁▂▃▄▅▆▇█"
 
@@ -62,6 +71,56 @@ def analyse(out: Path) -> None:
         print("figures: " + ", ".join(str(p) for p in figs))
 
 
+def kept(out: Path, since: float) -> list[str]:
+    """What the demo wrote into ``out`` since ``since`` (``time.time()``), named for a person."""
+    def fresh(pattern: str) -> list[Path]:
+        found = []
+        for p in sorted(out.glob(pattern)):
+            try:
+                if p.is_file() and p.stat().st_mtime >= since:
+                    found.append(p)
+            except OSError:  # gone meanwhile
+                pass
+        return found
+
+    what = []
+    for pattern, one, many in (("mcap/*.mcap", "the recording", "the recordings"),
+                               ("weights.npz", "the weights", "the weights"),
+                               ("figures/*.png", "the figure", "the figures"),
+                               ("*.log", "the log", "the logs")):
+        files = fresh(pattern)
+        if len(files) == 1:
+            what.append(f"{one} {files[0]}")
+        elif files:
+            what.append(f"{many} {out / pattern} ({len(files)} files)")
+    return what
+
+
+#: Seconds the files' times may lag ``time.time()`` (the kernel stamps them with a coarse clock).
+_CLOCK_SLACK_S = 1.0
+
+
+def ended_in_order(out: Path, demo: Callable[[StopSignals], int]) -> int:
+    """Run ``demo(stop)`` with SIGINT, SIGTERM and SIGHUP ending it in order (:class:`StopSignals`).
+
+    A signal unwinds the demo (its processes are stopped in its ``finally`` blocks) and is
+    answered with one line saying what was kept in ``out``, and status 128 + its number.
+    """
+    since = time.time() - _CLOCK_SLACK_S
+    with StopSignals() as stop:
+        try:
+            return demo(stop)
+        except Stopped as sig:
+            what = kept(out, since)
+            line = (f"demo: stopped by {sig.name}; kept: {'; '.join(what)}" if what
+                    else f"demo: stopped by {sig.name} before it wrote anything into {out}")
+            try:
+                print(("\n" if sys.stdout.isatty() else "") + line, flush=True)
+            except OSError:  # no terminal any more (SIGHUP): the status says it
+                pass
+            return sig.exit_status
+
+
 def main(argv: list[str] | None = None) -> int:
     """``sutton-rl demo``."""
     ap = argparse.ArgumentParser(prog="sutton-rl demo", description=__doc__.split("\n\n")[0])
@@ -76,6 +135,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--trials {args.trials}: at least 1")
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
+    return ended_in_order(out, lambda stop: _demo(args, out, stop))
+
+
+def _demo(args: argparse.Namespace, out: Path, stop: StopSignals) -> int:
+    """The demo proper, once its options are checked and its folder exists."""
     exp = _experiment(args)
     print(f"sutton_rl demo: {exp.task.name}, {args.trials} trials, seed {args.seed}, Sarsa(lambda) "
           f"alpha={exp.agent.alpha} lambda={exp.agent.lam} trace={exp.agent.trace}, "
@@ -98,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     t = time.perf_counter()  # run_graph picks the ROS domain: one no other node on this machine uses
-    steps, ended = run_graph(exp, args, out)
+    steps, ended = run_graph(exp, args, out, stop)
     wall = time.perf_counter() - t
     _print_curve(steps, ended, "plant + learner over DDS")
     print(f"  {steps.sum()} steps in {wall:.1f} s (including process start-up)")

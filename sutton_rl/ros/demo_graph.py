@@ -4,14 +4,24 @@
 with ROS 2: it starts the three node programs (:mod:`sutton_rl.processes`), waits until they
 all see each other, calls the learner's ``start_run``, shows progress from
 ``trial_summary`` and ends the processes by their PIDs, the learner first.
+
+**The processes cannot outlive the demo, nor its domain.**  They are started with the
+parent-death signal (:mod:`sutton_rl.processes`: SIGTERM, their clean end, the moment the
+demo dies, SIGKILL included) and with the descriptor of the demo's domain lock, which they
+share (:mod:`sutton_rl.ros.domain`): the domain stays reserved until the last of them has
+exited, so no other demo or test takes it while they still use it.  Given the demo's
+:class:`~sutton_rl.processes.StopSignals`, a signal is put off while they are started and
+while they are stopped, so it never leaves one of them unstopped or half started.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import sys
 import time
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +32,7 @@ from std_msgs.msg import Float64MultiArray, Int64MultiArray
 from std_srvs.srv import Trigger
 
 from sutton_rl.experiment import ExperimentConfig, find_config
-from sutton_rl.processes import Child, start
+from sutton_rl.processes import Child, StopSignals, start
 from sutton_rl.ros import domain
 from sutton_rl.ros.domain import DomainLock
 from sutton_rl.ros.qos import STEP_QOS, TRIAL_QOS
@@ -135,17 +145,25 @@ def choose_domain() -> DomainLock:
     return lock
 
 
-def run_graph(exp: ExperimentConfig, args: Any, out: Path) -> tuple[np.ndarray, np.ndarray]:
+def run_graph(exp: ExperimentConfig, args: Any, out: Path,
+              stop: StopSignals | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Plant + learner + recorder as processes over DDS; returns (steps, ended) per trial.
 
     ``args``: the demo's options (``seed``, ``trials``, ``timeout``).  The processes run in
-    a domain of the demo's own (:func:`choose_domain`), held until they are gone.
+    a domain of the demo's own (:func:`choose_domain`), held until they are gone.  ``stop``:
+    the caller's signal handling, whose signals are put off while the processes are started
+    and stopped (see the module docstring).
     """
-    with choose_domain():
-        return _run_graph(exp, args, out)
+    with choose_domain() as lock:
+        return _run_graph(exp, args, out, lock, stop)
 
 
-def _run_graph(exp: ExperimentConfig, args: Any, out: Path) -> tuple[np.ndarray, np.ndarray]:
+def _held(stop: StopSignals | None) -> AbstractContextManager[None]:
+    return contextlib.nullcontext() if stop is None else stop.held()
+
+
+def _run_graph(exp: ExperimentConfig, args: Any, out: Path, lock: DomainLock,
+               stop: StopSignals | None) -> tuple[np.ndarray, np.ndarray]:
     task, seed, trials = exp.task.name, args.seed, args.trials
     cfg = str(find_config(f"{task}.yaml"))
     rec_dir = out / "mcap"
@@ -168,8 +186,9 @@ def _run_graph(exp: ExperimentConfig, args: Any, out: Path) -> tuple[np.ndarray,
     executor.add_node(node)
     procs: dict[str, Child] = {}
     try:
-        for name in ("recorder", "learner", "plant"):
-            procs[name] = start(cmds[name], out / f"{name}.log")
+        with _held(stop):  # all three or none: a signal now is raised once they are started
+            for name in ("recorder", "learner", "plant"):
+                procs[name] = start(cmds[name], out / f"{name}.log", die_with_parent=True, pass_fds=(lock.fileno(),))
         print(f"processes: plant (pid {procs['plant'].pid}), learner (pid {procs['learner'].pid}), "
               f"recorder (pid {procs['recorder'].pid}); ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, logs in {out}/")
         wait_for_graph(node, executor, procs, out)
@@ -210,12 +229,13 @@ def _run_graph(exp: ExperimentConfig, args: Any, out: Path) -> tuple[np.ndarray,
             print(f"demo: the run ended after {len(summaries)} of {trials} trials; see {out}/learner.log")
     finally:
         # Learner first (its transient-local trial history has reached the recorder: see
-        # wait_recorded), then the others, each by its PID.
-        for name in ("learner", "plant", "recorder"):
-            if name in procs:
-                procs[name].stop(grace=10.0)
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
+        # wait_recorded), then the others, each by its PID; a signal now waits until they are gone.
+        with _held(stop):
+            for name in ("learner", "plant", "recorder"):
+                if name in procs:
+                    procs[name].stop(grace=10.0)
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.shutdown(context=ctx)
     arr = np.array(sorted(summaries, key=lambda s: s[1]))
     return arr[:, 2].astype(int), arr[:, 4].astype(int)

@@ -8,7 +8,11 @@ that have nothing to do with the code.  So a domain is taken in two steps:
 1. **reserved** on this machine: an exclusive ``flock`` on
    ``<tmp>/sutton_rl-ros-domains/<id>.lock`` (:class:`DomainLock`), held as long as the
    process lives (released by the kernel however it ends), so two of our processes that
-   both ask never take the same id;
+   both ask never take the same id.  The lock belongs to the open file, not to the process:
+   children started with its descriptor (:meth:`DomainLock.fileno`, ``pass_fds`` of
+   :func:`sutton_rl.processes.start`) share it, and it is free only once the last of them
+   and the taker have closed it or exited (the demo: its nodes keep the domain reserved
+   while they live, even after a SIGKILL of the demo);
 2. **checked empty**: a throwaway node in its own rclpy context joins the domain, waits
    :data:`PROBE_WAIT_S` for discovery and lists the nodes it sees (:func:`foreign_nodes`);
    a domain where any other node shows up (a process that holds no lock of ours, such as
@@ -57,15 +61,32 @@ class DomainLock:
         """The lock on ``domain`` if no other process holds it, else None."""
         directory = lock_dir()
         directory.mkdir(parents=True, exist_ok=True)
-        fh = open(directory / f"{domain}.lock", "w")  # noqa: SIM115 - held open: the lock lives as long as it
+        # "a", not "w": a process that finds the lock taken must not empty the holder's PID line.
+        fh = open(directory / f"{domain}.lock", "a")  # noqa: SIM115 - held open: the lock lives as long as it
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             fh.close()
             return None
+        fh.truncate(0)
         fh.write(f"{os.getpid()}\n")
         fh.flush()
         return cls(domain, fh)
+
+    @classmethod
+    def is_free(cls, domain: int) -> bool:
+        """True if no process holds the lock on ``domain`` now (taken and released at once to find out)."""
+        lock = cls.try_take(domain)
+        if lock is None:
+            return False
+        lock.close()
+        return True
+
+    def fileno(self) -> int:
+        """The descriptor that holds the lock (to share it with children); ``ValueError`` once released."""
+        if self._fh is None:
+            raise ValueError(f"the lock on ROS domain {self.domain} is released")
+        return self._fh.fileno()
 
     @property
     def held(self) -> bool:

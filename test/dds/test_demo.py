@@ -3,11 +3,17 @@
 from __future__ import annotations
 
 import os
+import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
+
+from sutton_rl.processes import Child, start
+from sutton_rl.ros.domain import DomainLock, lock_dir
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -38,3 +44,129 @@ def test_demo_inprocess_needs_no_ros(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "in-process runner: steps per trial, 20 trials" in proc.stdout
+
+
+# --- The demo stopped by a signal (issue 18, case 8) ---------------------------------------------------------------
+
+#: The demo's line naming its processes and its domain.
+_PROCESSES = re.compile(r"processes: plant \(pid (\d+)\), learner \(pid (\d+)\), recorder \(pid (\d+)\); "
+                        r"ROS_DOMAIN_ID=(\d+)")
+#: Generous bounds for a loaded 2-core machine: the demo's start-up and first trial; its processes' end.
+START_S, END_S = 180.0, 60.0
+#: Enough trials that the run is still going when the signal comes (a trial takes a second or more over DDS).
+TRIALS = 25
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def _start_time(pid: int) -> int | None:
+    """The process's start time (clock ticks since boot: PID reuse proof), None once it has ended.
+
+    Ended: every thread a zombie.  The main thread alone is not enough: it can end first,
+    and the process's files (the lock among them) are closed only when its last thread ends.
+    """
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        states = []
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            try:
+                t = task.joinpath("stat").read_text()
+            except (FileNotFoundError, ProcessLookupError):
+                continue
+            states.append(t[t.rindex(")") + 2])
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    if all(state in "ZX" for state in states):
+        return None
+    return int(stat[stat.rindex(")") + 2:].split()[19])
+
+
+def _parent(pid: int) -> int:
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    return int(stat[stat.rindex(")") + 2:].split()[1])
+
+
+def _holders(dom: int) -> list[str]:
+    """The processes with the domain's lock file open (for a failure's message)."""
+    lock = os.path.realpath(lock_dir() / f"{dom}.lock")
+    found = []
+    for fd in Path("/proc").glob("[0-9]*/fd/*"):
+        try:
+            if os.readlink(fd) == lock:
+                pid = fd.parts[2]
+                found.append(f"{pid}: {Path(f'/proc/{pid}/cmdline').read_bytes().replace(bytes(1), b' ')[:200]!r}")
+        except OSError:
+            continue
+    return found
+
+
+def _wait_learning(demo: Child) -> tuple[dict[str, int], int]:
+    """The demo's processes (name -> PID) and domain, once its learner has reported a trial."""
+    end = time.monotonic() + START_S
+    while True:
+        text = demo.output()
+        m = _PROCESSES.search(text)
+        if m and re.search(rf"trial +\d+/{TRIALS}", text[m.end():]):
+            pids = dict(zip(("plant", "learner", "recorder"), map(int, m.groups()[:3])))
+            return pids, int(m.group(4))
+        assert demo.poll() is None, f"the demo exited with {demo.returncode} before learning:\n{text[-3000:]}"
+        assert time.monotonic() < end, f"the demo did not report a trial within {START_S:g} s:\n{text[-3000:]}"
+        time.sleep(0.05)
+
+
+@pytest.mark.requires_ros
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGKILL],
+                         ids=lambda s: signal.Signals(s).name)
+def test_a_signalled_demo_takes_its_processes_and_keeps_its_domain_until_they_are_gone(tmp_path, sig):
+    """Any signal, SIGKILL included, ends the plant, learner and recorder; the domain stays locked until then.
+
+    SIGINT (Ctrl-C: the terminal signals the demo's process group, its processes lead their
+    own sessions), SIGTERM and SIGHUP end the demo in order: its processes are gone when it
+    exits, it says in one line what it kept, its status is 128 + the signal.  After SIGKILL
+    they end by the parent-death signal.  Either way the recording is closed and the domain
+    lock is not free while any of them lives, and it is free once they are gone.
+    """
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), PYTHONUNBUFFERED="1")
+    out = tmp_path / "demo"
+    demo = start([sys.executable, "-m", "sutton_rl.apps.cli", "demo", "--trials", str(TRIALS), "--out", str(out)],
+                 tmp_path / "demo.out", env=env, cwd=ROOT)
+    pids: dict[str, int] = {}
+    born: dict[str, int | None] = {}
+    try:
+        pids, dom = _wait_learning(demo)
+        born = {name: _start_time(pid) for name, pid in pids.items()}
+        assert all(born.values()) and {_parent(pid) for pid in pids.values()} == {demo.pid}, (pids, born)
+        assert "done:" not in (out / "learner.log").read_text(), "the run ended before the signal: raise TRIALS"
+        assert not DomainLock.is_free(dom)
+
+        def alive() -> list[str]:
+            return [name for name, pid in pids.items() if _start_time(pid) == born[name]]
+
+        demo.send(sig)  # the demo's process group: the demo alone (as a terminal's Ctrl-C reaches it)
+        end = time.monotonic() + END_S
+        while True:
+            # First the lock and the demo, then its processes: one alive now was alive then.
+            free, demo_gone = DomainLock.is_free(dom), demo.poll() is not None
+            living = alive()
+            assert not (free and living), f"the domain lock was free while the {living} still ran"
+            assert not (demo_gone and living and sig != signal.SIGKILL), f"the demo exited before its {living}"
+            if demo_gone and not living:
+                break
+            assert time.monotonic() < end, f"still running {END_S:g} s after {sig!r}: {living}, demo {demo.poll()}"
+            time.sleep(0.02)
+        assert DomainLock.is_free(dom), _holders(dom)
+        text = demo.output()
+        if sig == signal.SIGKILL:
+            assert demo.returncode == -signal.SIGKILL
+        else:
+            assert demo.returncode == 128 + sig, text[-3000:]
+            name = signal.Signals(sig).name
+            said = [line for line in text.splitlines() if line.startswith(f"demo: stopped by {name}")]
+            assert len(said) == 1 and "kept: the recording " in said[0] and "the weights " in said[0], text[-3000:]
+            assert "Traceback" not in text, text[-3000:]
+        recordings = list((out / "mcap").glob("*.mcap"))
+        assert len(recordings) == 1 and recordings[0].read_bytes().endswith(_MCAP_MAGIC), recordings  # closed
+    finally:
+        demo.stop(grace=10.0)
+        for name, pid in pids.items():  # the old code's orphans: they would learn on for minutes
+            if _start_time(pid) == born.get(name):
+                os.kill(pid, signal.SIGKILL)
