@@ -3,7 +3,8 @@
 :func:`run_graph` is what ``sutton-rl demo`` (:mod:`sutton_rl.apps.demo`) runs on a machine
 with ROS 2: it starts the three node programs (:mod:`sutton_rl.processes`), waits until they
 all see each other, calls the learner's ``start_run``, shows progress from
-``trial_summary`` and ends the processes by their PIDs, the learner first.
+``trial_summary`` and ends the processes by their PIDs, the learner first, then the
+plant and the recorder together.
 
 **The processes cannot outlive the demo, nor its domain.**  They are started with the
 parent-death signal (:mod:`sutton_rl.processes`: SIGTERM, their clean end, the moment the
@@ -32,7 +33,7 @@ from std_msgs.msg import Float64MultiArray, Int64MultiArray
 from std_srvs.srv import Trigger
 
 from sutton_rl.experiment import ExperimentConfig, find_config
-from sutton_rl.processes import Child, StopSignals, start
+from sutton_rl.processes import Child, StopSignals, start, stop_all
 from sutton_rl.ros import domain
 from sutton_rl.ros.domain import DomainLock
 from sutton_rl.ros.qos import STEP_QOS, TRIAL_QOS
@@ -229,11 +230,11 @@ def _run_graph(exp: ExperimentConfig, args: Any, out: Path, lock: DomainLock,
             print(f"demo: the run ended after {len(summaries)} of {trials} trials; see {out}/learner.log")
     finally:
         # Learner first (its transient-local trial history has reached the recorder: see
-        # wait_recorded), then the others, each by its PID; a signal now waits until they are gone.
+        # wait_recorded), then the other two together, by their PIDs; a signal now waits until they are gone.
         with _held(stop):
-            for name in ("learner", "plant", "recorder"):
-                if name in procs:
-                    procs[name].stop(grace=10.0)
+            if "learner" in procs:
+                procs["learner"].stop(grace=10.0)
+            stop_all([procs[name] for name in ("plant", "recorder") if name in procs], grace=10.0)
             executor.shutdown()
             node.destroy_node()
             rclpy.shutdown(context=ctx)

@@ -53,8 +53,9 @@ _PROCESSES = re.compile(r"processes: plant \(pid (\d+)\), learner \(pid (\d+)\),
                         r"ROS_DOMAIN_ID=(\d+)")
 #: Generous bounds for a loaded 2-core machine: the demo's start-up and first trial; its processes' end.
 START_S, END_S = 180.0, 60.0
-#: Enough trials that the run is still going when the signal comes (a trial takes a second or more over DDS).
-TRIALS = 25
+#: Enough trials that the run is still going when the signal comes, during its first trial (the first
+#: trials take hundreds of steps, seconds over DDS; the demo's in-process run of them takes a second).
+TRIALS = 20
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
@@ -99,17 +100,17 @@ def _holders(dom: int) -> list[str]:
     return found
 
 
-def _wait_learning(demo: Child) -> tuple[dict[str, int], int]:
-    """The demo's processes (name -> PID) and domain, once its learner has reported a trial."""
+def _wait_learning(demo: Child, out: Path) -> tuple[dict[str, int], int]:
+    """The demo's processes (name -> PID) and domain, once the run's steps are being recorded."""
     end = time.monotonic() + START_S
     while True:
         text = demo.output()
         m = _PROCESSES.search(text)
-        if m and re.search(rf"trial +\d+/{TRIALS}", text[m.end():]):
+        if m and (out / "recorder.log").exists() and "first message on /state" in (out / "recorder.log").read_text():
             pids = dict(zip(("plant", "learner", "recorder"), map(int, m.groups()[:3])))
             return pids, int(m.group(4))
         assert demo.poll() is None, f"the demo exited with {demo.returncode} before learning:\n{text[-3000:]}"
-        assert time.monotonic() < end, f"the demo did not report a trial within {START_S:g} s:\n{text[-3000:]}"
+        assert time.monotonic() < end, f"no step was recorded within {START_S:g} s:\n{text[-3000:]}"
         time.sleep(0.05)
 
 
@@ -122,8 +123,8 @@ def test_a_signalled_demo_takes_its_processes_and_keeps_its_domain_until_they_ar
     SIGINT (Ctrl-C: the terminal signals the demo's process group, its processes lead their
     own sessions), SIGTERM and SIGHUP end the demo in order: its processes are gone when it
     exits, it says in one line what it kept, its status is 128 + the signal.  After SIGKILL
-    they end by the parent-death signal.  Either way the recording is closed and the domain
-    lock is not free while any of them lives, and it is free once they are gone.
+    they end by the parent-death signal.  Either way the recording is closed, the weights are
+    saved, and the domain lock is not free while any of them lives, and free once they are gone.
     """
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), PYTHONUNBUFFERED="1")
     out = tmp_path / "demo"
@@ -132,7 +133,7 @@ def test_a_signalled_demo_takes_its_processes_and_keeps_its_domain_until_they_ar
     pids: dict[str, int] = {}
     born: dict[str, int | None] = {}
     try:
-        pids, dom = _wait_learning(demo)
+        pids, dom = _wait_learning(demo, out)
         born = {name: _start_time(pid) for name, pid in pids.items()}
         assert all(born.values()) and {_parent(pid) for pid in pids.values()} == {demo.pid}, (pids, born)
         assert "done:" not in (out / "learner.log").read_text(), "the run ended before the signal: raise TRIALS"
@@ -165,6 +166,7 @@ def test_a_signalled_demo_takes_its_processes_and_keeps_its_domain_until_they_ar
             assert "Traceback" not in text, text[-3000:]
         recordings = list((out / "mcap").glob("*.mcap"))
         assert len(recordings) == 1 and recordings[0].read_bytes().endswith(_MCAP_MAGIC), recordings  # closed
+        assert (out / "weights.npz").stat().st_size > 0  # the stopped run's, saved by the learner's clean end
     finally:
         demo.stop(grace=10.0)
         for name, pid in pids.items():  # the old code's orphans: they would learn on for minutes

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from sutton_rl.processes import start, stop_all
+from sutton_rl.processes import Stopped, StopSignals, start, stop_all
 
 #: A child that prints, then reports SIGINT and exits 0 on it (as a node does).
 POLITE = ("import signal, sys, time\n"
@@ -72,3 +72,50 @@ def test_devnull_discards_the_output() -> None:
 def test_a_missing_program_raises_and_leaves_no_open_log(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         start([str(tmp_path / "no_such_program")], tmp_path / "x.log")
+
+
+# --- StopSignals: a signal ends us in order ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("sig", StopSignals.SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_a_stop_signal_raises_stopped_once_and_the_handlers_are_put_back(sig) -> None:
+    before = signal.getsignal(sig)
+    unwound = []
+    with StopSignals() as stop, pytest.raises(Stopped) as caught:
+        try:
+            os.kill(os.getpid(), sig)
+            time.sleep(5)  # not reached: the handler raises in this thread
+        finally:
+            os.kill(os.getpid(), sig)  # a second signal while unwinding changes nothing
+            unwound.append(True)
+    assert caught.value.signum == sig == stop.signum and unwound == [True]
+    assert caught.value.exit_status == 128 + sig and caught.value.name == signal.Signals(sig).name
+    assert isinstance(caught.value, KeyboardInterrupt)
+    assert signal.getsignal(sig) is before
+
+
+def test_a_signal_during_a_held_block_is_raised_when_the_block_ends() -> None:
+    done = []
+    with StopSignals() as stop, pytest.raises(Stopped) as caught:
+        with stop.held():
+            with stop.held():  # nested: only the outermost end raises
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.05)
+                done.append("inner")
+            done.append("outer")
+        done.append("not reached")
+    assert done == ["inner", "outer"] and caught.value.signum == signal.SIGTERM
+
+
+def test_a_held_block_without_a_signal_raises_nothing() -> None:
+    with StopSignals() as stop:
+        with stop.held():
+            pass
+    assert stop.signum is None
+
+
+def test_pass_fds_hands_the_child_our_open_file(tmp_path: Path) -> None:
+    with open(tmp_path / "shared", "w") as fh:
+        code = f"import os; os.write({fh.fileno()}, b'from the child'); print('ok')"
+        with start([sys.executable, "-c", code], None, pass_fds=(fh.fileno(),)) as child:
+            assert child.wait(timeout=30) == 0, child.output()
+    assert (tmp_path / "shared").read_text() == "from the child"
