@@ -89,6 +89,10 @@ def test_a_lock_shared_with_a_child_is_held_until_the_child_has_died_with_its_pa
     try:
         assert not DomainLock.is_free(domain)
         os.kill(child, signal.SIGSTOP)  # stopped, the child cannot act on SIGTERM yet: the parent is gone before
+        end = time.monotonic() + 10
+        while "State:\tT" not in Path(f"/proc/{child}/status").read_text():  # the stop is delivered, not just sent
+            assert time.monotonic() < end
+            time.sleep(0.01)
         parent.kill()
         parent.wait(timeout=30)
         time.sleep(0.2)
