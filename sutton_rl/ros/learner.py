@@ -275,8 +275,13 @@ class LearnerNode(Node):
         """
         verdict, line = self._others.check(other_learners(self), now, self.get_namespace(), self.config.run)
         if line is not None:
-            log = self.get_logger()
-            (log.error if verdict is Verdict.REFUSE else log.warning if verdict is Verdict.WAIT else log.info)(line)
+            # One call site per severity: rclpy's logger refuses a call site whose severity changes.
+            if verdict is Verdict.REFUSE:
+                self.get_logger().error(line)
+            elif verdict is Verdict.WAIT:
+                self.get_logger().warning(line)
+            else:
+                self.get_logger().info(line)
         if verdict is Verdict.ALONE:
             self._alone = True
             return True
