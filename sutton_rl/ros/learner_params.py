@@ -63,9 +63,21 @@ NODE_OPTIONS: dict[str, tuple[Any, str]] = {
 }
 
 
+#: Ranges with an open end, which a descriptor cannot say: what is really allowed, in words
+#: (:func:`sutton_rl.ros.params.allowed` says this instead of the descriptor's closed range).
+OPEN_RANGES: dict[str, str] = {
+    "alpha": "in (0, 100]",
+    "gamma": "in (0, 1]",
+    "plant_timeout": "in (0, 3600]",
+    "reward_limit": "in (0, 1e+300]",
+}
+
+
 def descriptor(name: str, value: object, description: str, read_only: bool = False) -> ParameterDescriptor:
     """The descriptor of learning parameter ``name`` (its range or choices, from :data:`RANGES`)."""
     d = ParameterDescriptor(description=description, read_only=read_only)
+    if name in OPEN_RANGES:
+        d.additional_constraints = OPEN_RANGES[name]
     if name in RANGES:
         low, high = RANGES[name]
         if isinstance(value, float):

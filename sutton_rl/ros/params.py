@@ -50,6 +50,8 @@ def allowed(default: Any, descriptor: ParameterDescriptor) -> str:
     """What a parameter declared with ``default`` and ``descriptor`` accepts, in words."""
     kind = Parameter.Type.from_parameter_value(default)
     text = _KINDS.get(kind, kind.name.lower())
+    if descriptor.additional_constraints.startswith("in "):  # a range with an open end, said in words
+        return f"{text} {descriptor.additional_constraints}"
     if descriptor.floating_point_range:
         r = descriptor.floating_point_range[0]
         text += f" in [{_num(r.from_value)}, {_num(r.to_value)}]"

@@ -17,9 +17,11 @@ SECRET = "root:x:0:0:do-not-print-me"
 
 LEARNER_CASES = [
     (["-p", "lambda:=2.0"], "lambda = 2.0 is invalid: a number in [0, 1]"),
-    (["-p", "alpha:=-1.0"], "alpha = -1.0 is invalid: a number in [0, 100]"),
-    (["-p", "alpha:=nan"], "alpha = nan is invalid: a number in [0, 100]"),
-    (["-p", "alpha:=1"], "alpha = 1 is invalid: a number in [0, 100] (write 1.0"),
+    (["-p", "alpha:=-1.0"], "alpha = -1.0 is invalid: a number in (0, 100]"),
+    (["-p", "alpha:=nan"], "alpha = nan is invalid: a number in (0, 100]"),  # 0 is refused too: its real range
+    (["-p", "gamma:=nan"], "gamma = nan is invalid: a number in (0, 1]"),
+    (["-p", "plant_timeout:=-1.0"], "plant_timeout = -1.0 is invalid: a number in (0, 3600]"),
+    (["-p", "alpha:=1"], "alpha = 1 is invalid: a number in (0, 100] (write 1.0"),
     (["-p", "alpha:=abc"], "alpha = 'abc' is invalid: a number"),
     (["-p", "alpha:=0.0"], "agent.alpha = 0.0 is invalid"),
     (["-p", "seed:=-5"], "seed = -5 is invalid: an integer in [0, "),
@@ -36,6 +38,8 @@ PLANT_CASES = [
     (["-p", "rate_hz:=nan"], "rate_hz = nan is invalid: a number in [0.01, 1000]"),
     (["-p", "seed:=abc"], "seed = 'abc' is invalid: an integer"),
     (["-p", "safe_action:=7"], "safe_action = 7 is invalid: an integer in [-1, 2]"),
+    (["-p", "clock_dt:=-0.1"], "clock_dt = -0.1 is invalid: a number in [0, 3600]"),
+    (["-p", "mode:=realtime", "-p", "clock_dt:=0.1"], "clock_dt = 0.1 is not allowed in real-time mode"),
     (["-p", "task:=cartpole_x"], "task = 'cartpole_x' is not allowed"),
     (["-p", "mode:=[1,2"], "invalid ROS arguments: "),
 ]
