@@ -2,7 +2,7 @@
 
     ros2 launch sutton_rl pair.launch.py task:=mountain_car|puddle_world|acrobot
         [namespace:=pair1] [mode:=lockstep|realtime] [seed:=0] [variant:=NAME]
-        [rate_hz:=5.0] [safe_action:=-1]
+        [rate_hz:=5.0] [safe_action:=-1] [params_file:=FILE] [use_sim_time:=false] [clock_dt:=0.0]
 
 Both nodes get ``config_file`` = ``<share>/sutton_rl/config/<task>.yaml`` (``variant`` picks
 one of its variants, empty for none): the plant (``sutton_rl plant``) takes the task and its
@@ -11,11 +11,20 @@ Both get ``seed``, so the pair reproduces the in-process runner's run with that 
 topic names are relative, so ``namespace`` moves the pair as a whole. Puddle world has no
 zero action: real-time mode there needs ``safe_action:=0..3``.
 
+``params_file`` is a ROS parameter file given to both nodes after the launch arguments, so a
+value it sets **wins** over the launch argument of the same name (``/**:`` sections reach
+both nodes, ``/**/plant:`` and ``/**/learner:`` one each; neither warns about the other's).
+``use_sim_time`` reaches both nodes.  ``clock_dt`` > 0 makes the (lock-step) plant publish the
+pair's simulated time on ``<namespace>/clock``, ``clock_dt`` seconds a step, and remaps both
+nodes' ``/clock`` to it (so two pairs on one domain keep two clocks); with ``use_sim_time:=true``
+they then follow it.  With ``clock_dt:=0`` and ``use_sim_time:=true`` they follow the
+domain's ``/clock`` (a simulator's).
+
 Written against the launch API of ROS 2 Jazzy (launch 3.4, launch_ros 0.26): a parameter
 value that is a list of strings and substitutions is one string, their concatenation.
 """
 
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
@@ -31,18 +40,25 @@ ARGUMENTS = {
     'variant': ('', 'variant of config/<task>.yaml (empty: none)'),
     'rate_hz': ('5.0', 'real-time mode: plant steps per second'),
     'safe_action': ('-1', 'real-time mode: action applied when the learner is silent (-1: zero action)'),
+    'params_file': ('', 'ROS parameter file for both nodes; its values win over these arguments (empty: none)'),
+    'use_sim_time': ('false', 'both nodes follow /clock (with clock_dt > 0: the pair\'s own clock)'),
+    'clock_dt': ('0.0', 'lock-step plant: simulated seconds per step, published on <namespace>/clock (0: none)'),
 }
 
 
-def generate_launch_description():
+def _pair(context):
+    """The plant and learner nodes, once the arguments are known (a params file only when one is given)."""
     arg = LaunchConfiguration
     namespace = arg('namespace')
     # <share>/sutton_rl/config/<task>.yaml, one string (see the module docstring).
     config_file = ParameterValue([FindPackageShare('sutton_rl'), '/config/', arg('task'), '.yaml'], value_type=str)
     variant = ParameterValue(arg('variant'), value_type=str)
     seed = ParameterValue(arg('seed'), value_type=int)
-    declared = [DeclareLaunchArgument(name, default_value=default, description=doc)
-                for name, (default, doc) in ARGUMENTS.items()]
+    sim_time = ParameterValue(arg('use_sim_time'), value_type=bool)
+    clock_dt = float(arg('clock_dt').perform(context))
+    params_file = arg('params_file').perform(context)
+    files = [params_file] if params_file else []  # after the arguments' dict: the file's values win
+    clock = [('/clock', 'clock')] if clock_dt > 0 else []  # the pair's own clock, in its namespace
     plant = Node(
         package='sutton_rl',
         executable='plant',
@@ -56,7 +72,10 @@ def generate_launch_description():
             'seed': seed,
             'rate_hz': ParameterValue(arg('rate_hz'), value_type=float),
             'safe_action': ParameterValue(arg('safe_action'), value_type=int),
-        }],
+            'clock_dt': clock_dt,
+            'use_sim_time': sim_time,
+        }, *files],
+        remappings=clock,
     )
     learner = Node(
         package='sutton_rl',
@@ -68,6 +87,14 @@ def generate_launch_description():
             'config_file': config_file,
             'variant': variant,
             'seed': seed,
-        }],
+            'use_sim_time': sim_time,
+        }, *files],
+        remappings=clock,
     )
-    return LaunchDescription([*declared, plant, learner])
+    return [plant, learner]
+
+
+def generate_launch_description():
+    declared = [DeclareLaunchArgument(name, default_value=default, description=doc)
+                for name, (default, doc) in ARGUMENTS.items()]
+    return LaunchDescription([*declared, OpaqueFunction(function=_pair)])

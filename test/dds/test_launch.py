@@ -216,11 +216,23 @@ def test_path_joins_hold_only_strings_and_substitutions(name: str) -> None:
 def test_pair_launch_declares_the_documented_arguments_and_both_nodes() -> None:
     tree = _tree("pair.launch.py")
     arguments = next(n.value for n in tree.body if isinstance(n, ast.Assign) and n.targets[0].id == "ARGUMENTS")
-    assert {"task", "namespace", "mode", "seed", "variant"} <= set(ast.literal_eval(arguments))
+    assert {"task", "namespace", "mode", "seed", "variant", "params_file", "use_sim_time", "clock_dt"} <= set(
+        ast.literal_eval(arguments))
     nodes = _calls(tree, "Node")
     assert sorted(ast.literal_eval(next(k.value for k in n.keywords if k.arg == "executable")) for n in nodes) == [
         "learner", "plant"]
     assert all(any(k.arg == "namespace" for k in n.keywords) for n in nodes)
+    for n in nodes:
+        keywords = {k.arg: k.value for k in n.keywords}
+        params = keywords["parameters"]
+        # The arguments' dict first, the params file after it (its values win), use_sim_time in the dict.
+        assert isinstance(params, ast.List) and isinstance(params.elts[0], ast.Dict), ast.unparse(n)
+        assert ast.unparse(params.elts[-1]) == "*files", ast.unparse(n)
+        assert "use_sim_time" in [ast.literal_eval(k) for k in params.elts[0].keys], ast.unparse(n)
+        assert ast.unparse(keywords["remappings"]) == "clock", ast.unparse(n)  # /clock:=clock when clock_dt > 0
+    source = ast.unparse(tree)
+    assert "[('/clock', 'clock')] if clock_dt > 0 else []" in source
+    assert "[params_file] if params_file else []" in source
 
 
 @pytest.mark.parametrize("task", TASKS)
