@@ -108,11 +108,13 @@ LATCHED_QOS = Qos("reliable", "transient_local", 1)
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
 INT64_MULTI_ARRAY = "std_msgs/msg/Int64MultiArray"
 STRING = "std_msgs/msg/String"
+IMAGE = "sensor_msgs/msg/Image"
 TRIGGER = "std_srvs/srv/Trigger"
 
 STATE, REWARD, ACTION = "state", "reward", "action"
 TRIAL_SUMMARY, TRIAL_TRAJECTORY, WEIGHTS, RUN_CONFIG = "trial_summary", "trial_trajectory", "weights", "run_config"
 RESET, START_RUN, STOP_RUN = "reset", "start_run", "stop_run"
+VALUE_IMAGE, LEARNING_CURVE = "value_image", "learning_curve"
 
 
 @dataclass(frozen=True)
@@ -146,11 +148,28 @@ TOPICS: dict[str, Topic] = {t.name: t for t in (
           "`[run, trial, overridden steps…, rows…]`, `data_offset` 2 + overridden"),
     Topic(WEIGHTS, FLOAT64_MULTI_ARRAY, LATCHED_QOS, "learner", "`[run, trial, w…]`, `data_offset` 2"),
     Topic(RUN_CONFIG, STRING, LATCHED_QOS, "learner", "JSON of the run's configuration"),
+    Topic(VALUE_IMAGE, IMAGE, LATCHED_QOS, "learner",
+          "cost-to-go `-max_a Q` on a grid over two state dimensions, `32FC1`, row 0 the top (see below)"),
+    Topic(LEARNING_CURVE, FLOAT64_MULTI_ARRAY, LATCHED_QOS, "learner",
+          "the run's trial summaries so far, one row each: `[trial × field]`"),
 )}
 #: The per-step topics (recorded in graph mode; the trial topics are recorded always).
 STEP_TOPICS = (STATE, REWARD, ACTION)
 #: The per-trial topics.
 TRIAL_TOPICS = (TRIAL_SUMMARY, TRIAL_TRAJECTORY, WEIGHTS)
+#: The views of learning (for rviz, rqt, Foxglove): ``value_image`` on every ``weights``
+#: message, ``learning_curve`` after every trial.  A recorder node records them by default;
+#: the runner's and the sweeps' recordings leave them out (their cost stays as it was).
+VIEW_TOPICS = (VALUE_IMAGE, LEARNING_CURVE)
+#: ``value_image``: the image's encoding, the grid points per axis (``analyze``'s default grid),
+#: and the ``frame_id`` it carries.  Pixel ``(r, c)`` is ``-max_a Q`` at ``x_{d1} = ys[grid-1-r]``,
+#: ``x_{d0} = xs[c]`` (:mod:`sutton_rl.results.value`): row 0 is the top, the highest ``x_{d1}``,
+#: so the image shows the heat map of ``analyze`` as drawn (the second dimension upward).
+VALUE_ENCODING = "32FC1"
+VALUE_GRID = 50
+VALUE_FRAME = "value"
+#: ``learning_curve``: its dimension labels (``layout.dim``), rows are ``SUMMARY_FIELDS``.
+LEARNING_CURVE_LABELS = ("trial", "field")
 
 SERVICES: dict[str, Service] = {s.name: s for s in (
     Service(RESET, TRIGGER, "plant", "draws a start state, publishes `state [k, 0, 0, -1, x…]`, answers `trial=k`"),
@@ -468,6 +487,91 @@ def decode_string(buf: bytes | memoryview) -> str:
     if n < 1 or 8 + n > len(mv):
         raise ValueError("the CDR string ends early")
     return bytes(mv[8: 8 + n - 1]).decode("utf-8", "replace")
+
+
+@dataclass(frozen=True)
+class Image:
+    """A ``sensor_msgs/msg/Image`` as plain data (``data`` the raw bytes, ``step`` bytes per row)."""
+
+    height: int
+    width: int
+    encoding: str
+    data: bytes
+    step: int
+    is_bigendian: int = 0
+    frame_id: str = ""
+    stamp: tuple[int, int] = (0, 0)  # (sec, nanosec)
+
+    def floats(self) -> np.ndarray:
+        """``float32[height, width]`` of a ``32FC1`` image (a read-only view)."""
+        if self.encoding != VALUE_ENCODING or self.step != 4 * self.width:
+            raise ValueError(f"an image of encoding {self.encoding!r}, step {self.step}: expected "
+                             f"{VALUE_ENCODING}, step 4 × width")
+        dt = ">f4" if self.is_bigendian else "<f4"
+        return np.frombuffer(self.data, dtype=dt, count=self.height * self.width).reshape(self.height, self.width)
+
+
+def _cdr_string(out: bytearray, text: str) -> None:
+    out += bytes(-(len(out) - 4) % 4)
+    raw = text.encode() + b"\0"
+    out += _U32.pack(len(raw)) + raw
+
+
+def encode_image(image: np.ndarray, frame_id: str = VALUE_FRAME, stamp: tuple[int, int] = (0, 0)) -> bytes:
+    """CDR bytes of a ``32FC1`` ``sensor_msgs/msg/Image`` of ``float32[height, width]`` ``image`` (little endian)."""
+    arr = np.ascontiguousarray(image, dtype="<f4")
+    if arr.ndim != 2:
+        raise ValueError(f"an image of shape {arr.shape}: expected 2-D")
+    h, w = arr.shape
+    out = bytearray(_CDR_LE)
+    out += struct.pack("<iI", int(stamp[0]), int(stamp[1]))
+    _cdr_string(out, frame_id)
+    out += bytes(-(len(out) - 4) % 4)
+    out += _U32X2.pack(h, w)
+    _cdr_string(out, VALUE_ENCODING)
+    out += b"\0"  # is_bigendian
+    out += bytes(-(len(out) - 4) % 4)
+    out += _U32X2.pack(4 * w, arr.nbytes)
+    out += memoryview(arr).cast("B")
+    return bytes(out)
+
+
+def decode_image(buf: bytes | memoryview) -> Image:
+    """The :class:`Image` of CDR ``sensor_msgs/msg/Image`` bytes; ``ValueError`` (one line) if malformed."""
+    mv = memoryview(buf)
+    if len(mv) < 4 or mv[0] != 0 or mv[1] not in (0, 1):
+        raise ValueError("not a plain-CDR sensor_msgs/Image")
+    e = "<" if mv[1] == 1 else ">"
+    pos = 4
+
+    def take(fmt: str, align: int) -> tuple:
+        nonlocal pos
+        pos = 4 + -(-(pos - 4) // align) * align
+        st = struct.Struct(e + fmt)
+        if pos + st.size > len(mv):
+            raise ValueError("the CDR image ends early")
+        v = st.unpack_from(mv, pos)
+        pos += st.size
+        return v
+
+    def text() -> str:
+        nonlocal pos
+        (n,) = take("I", 4)
+        if n < 1 or pos + n > len(mv):
+            raise ValueError("the CDR image ends inside a string")
+        s = bytes(mv[pos: pos + n - 1]).decode("utf-8", "replace")
+        pos += n
+        return s
+
+    sec, nsec = take("iI", 4)
+    frame = text()
+    h, w = take("II", 4)
+    enc = text()
+    (big,) = take("B", 1)
+    step, n = take("II", 4)
+    if pos + n > len(mv):
+        raise ValueError(f"the CDR image holds fewer than its {n} bytes")
+    return Image(h, w, enc, bytes(mv[pos: pos + n]), step, big, frame, (sec, nsec))
 
 
 # ============================================================================= docs

@@ -23,6 +23,7 @@ import numpy as np
 from sutton_rl.core.records import ABORTED, DIVERGED, END_NAMES, GOAL, TRUNCATED
 from sutton_rl.mcap.reader import Log, LogError, Trials
 from sutton_rl.results.model import BestAlpha, CellResult, best_alphas
+from sutton_rl.results.value import cost_grid
 
 # ============================================================================= runs and groups
 
@@ -423,24 +424,8 @@ def span(values: Sequence[int]) -> str:
 # ============================================================================= (d) value surfaces (Figures 3, 4)
 
 
-@dataclass(frozen=True)
-class SurfaceAxes:
-    """Which two state dimensions the surface spans, their names, and the others' fixed value."""
-
-    dims: tuple[int, int]
-    names: tuple[str, ...]  # every state variable's name, in state order
-    fixed: float = 0.0
-    equal_aspect: bool = False  # both axes in the same unit: draw the heat map square
-
-
-SURFACES: dict[str, SurfaceAxes] = {
-    "mountain_car": SurfaceAxes((0, 1), ("position x", "velocity v")),
-    "puddle_world": SurfaceAxes((0, 1), ("x", "y"), equal_aspect=True),
-    # The acrobot's state is 4-D: the (θ1, θ2) slice at zero velocities.
-    "acrobot": SurfaceAxes((0, 1), ("θ1 (rad)", "θ2 (rad)", "θ1 velocity", "θ2 velocity"), 0.0),
-}
-
-
+# The axes per task and the grid computation live in sutton_rl.results.value (one computation
+# for the figures, the learner's value_image topic and `sutton-rl watch`).
 @dataclass(frozen=True)
 class ValueSurface:
     """``cost[i, j] = -max_a Q(s)`` at ``s[dims] = (xs[j], ys[i])``, other dimensions at ``fixed``."""
@@ -467,7 +452,6 @@ def value_surface(log: Log, run: int | None = None, grid: int = 50, namespace: s
     taken after ``trial`` trials; Q is evaluated with the log's own tile layout.
     """
     from sutton_rl.core.config import ConfigError
-    from sutton_rl.core.tiles import TileCoder
     from sutton_rl.experiment import agent_for_task
 
     if grid < 2:
@@ -484,40 +468,12 @@ def value_surface(log: Log, run: int | None = None, grid: int = 50, namespace: s
         agent = agent_for_task(log.agent(snap.run), log.task)
     except (ConfigError, TypeError) as exc:
         raise LogError(log.path, f"the agent metadata is not a valid configuration ({exc})") from None
-    coder = TileCoder(agent.tiles)
-    if snap.weights.shape[0] != coder.size:
-        raise LogError(log.path, f"the weight snapshot has {snap.weights.shape[0]} rows; the tile layout of the "
-                                 f"metadata has {coder.size} entries per action")
-    low, high = np.array(agent.tiles.low), np.array(agent.tiles.high)
     try:
-        from sutton_rl_env.registry import PLANTS
-
-        if log.task in PLANTS:
-            low, high = np.array(PLANTS[log.task].obs_low), np.array(PLANTS[log.task].obs_high)
-    except ImportError:  # the plant package is absent: the tile bounds serve
-        pass
-    ax = SURFACES.get(log.task) or SurfaceAxes((0, 1), tuple(f"x{d}" for d in range(coder.obs_dim)))
-    d0, d1 = ax.dims
-    xs = np.linspace(low[d0], high[d0], grid)
-    ys = np.linspace(low[d1], high[d1], grid)
-    gx, gy = np.meshgrid(xs, ys)
-    states = np.empty((gx.size, coder.obs_dim))
-    fixed = {}
-    for d in range(coder.obs_dim):
-        if d not in ax.dims:
-            states[:, d] = np.clip(ax.fixed, low[d], high[d])
-            fixed[ax.names[d] if d < len(ax.names) else f"x{d}"] = float(states[0, d])
-    states[:, d0] = gx.ravel()
-    states[:, d1] = gy.ravel()
-    feats = coder.tiles_batch(states)
-    # Q(s, a) is the sum of the active tiles' weights, one tiling after another (their mean
-    # with the value = mean convention).
-    q = snap.weights[feats].sum(axis=1)
-    if agent.value == "mean":
-        q = q / feats.shape[1]
-    cost = -q.max(axis=1).reshape(gx.shape)
+        g = cost_grid(snap.weights, agent, log.task, grid)
+    except ValueError as exc:
+        raise LogError(log.path, f"the weight snapshot does not fit the tile layout of the metadata ({exc})") from None
     return ValueSurface(log.task, log.label, log.path, snap.namespace, snap.run, snap.trial,
-                        (ax.names[d0], ax.names[d1]), xs, ys, cost, fixed, ax.equal_aspect)
+                        g.names, g.xs, g.ys, g.cost, g.fixed, g.equal_aspect)
 
 
 # ============================================================================= (e) summary

@@ -77,6 +77,7 @@ from sutton_rl.learner import (
 )
 from sutton_rl.ros.discovery import OTHER_LEARNER_WAIT_S, SettleWait, other_learners, writer_ids
 from sutton_rl.ros.learner_params import declare_parameters, help_text, parameter_values
+from sutton_rl.ros.learner_views import LearnerViews
 from sutton_rl.ros.main import FLUSH_TIMEOUT_S, TEARDOWN_TIMEOUT_S
 from sutton_rl.ros.params import check_command_line
 from sutton_rl.ros.qos import LATCHED_QOS, STEP_QOS, TRIAL_QOS, profile
@@ -135,6 +136,7 @@ class LearnerNode(Node):
         self._traj_pub = self.create_publisher(Float64MultiArray, "trial_trajectory", TRIAL_QOS)
         self._weights_pub = self.create_publisher(Float64MultiArray, "weights", LATCHED_QOS)
         self._config_pub = self.create_publisher(String, "run_config", LATCHED_QOS)
+        self.views = LearnerViews(self)  # value_image, learning_curve
         self._reset = self.create_client(Trigger, "reset")
         self.create_service(Trigger, "start_run", self._srv_start)
         self.create_service(Trigger, "stop_run", self._srv_stop)
@@ -579,8 +581,10 @@ class LearnerNode(Node):
             self._clean = False
         if not self.context.ok():
             return  # after a signal: nothing can be sent any more (weights_out is still saved)
-        self._summary_pub.publish(Float64MultiArray(data=summary_array(
-            rec.run, rec.trial, rec.steps, rec.ret, rec.end, rec.clamped, rec.plant_trial, len(rec.overridden)).tolist()))
+        summary = summary_array(rec.run, rec.trial, rec.steps, rec.ret, rec.end, rec.clamped, rec.plant_trial,
+                                len(rec.overridden))
+        self._summary_pub.publish(Float64MultiArray(data=summary.tolist()))
+        self.views.trial(summary)
         msg = Float64MultiArray(data=trajectory_data(rec.run, rec.trial, rec.rows, rec.overridden))
         _set_layout(msg, trajectory_layout(rec.rows.shape[0], self.learner.obs_dim, len(rec.overridden)))
         self._traj_pub.publish(msg)
@@ -599,6 +603,7 @@ class LearnerNode(Node):
         msg = Float64MultiArray(data=weights_data(self.config.run, learner.trials_done, w))
         _set_layout(msg, weights_layout(w.shape[0], w.shape[1]))
         self._weights_pub.publish(msg)
+        self.views.weights(w, self.config.agent, self.config.task.name)
 
     def flush(self, timeout_s: float = FLUSH_TIMEOUT_S) -> None:
         """Wait until subscribers acknowledged the per-trial messages and the actions (before exiting).

@@ -2,7 +2,8 @@
 
 It subscribes, with *raw* subscriptions (the serialized bytes, never deserialized), to
 namespace-relative topics (default: the contract's, :data:`sutton_rl.contract.TOPICS`:
-``state``, ``reward``, ``action``, ``trial_summary``, ``trial_trajectory``, ``weights``) and
+``state``, ``reward``, ``action``, ``trial_summary``, ``trial_trajectory``, ``weights``, ``value_image``,
+``learning_curve``) and
 writes each message as it crossed the wire with the receive time as ``log_time`` and the
 publisher's source timestamp as ``publish_time``, into a :class:`sutton_rl.mcap.recording.
 Recording` (docs/RECORDING.md).  It is a process of its own, off the learner's hot path.
@@ -74,7 +75,7 @@ from sutton_rl.mcap.recording import BUDGET_POLICIES, Recording, RecordingConfig
 from sutton_rl.ros import qos
 from sutton_rl.ros.params import check_command_line, declare
 
-DEFAULT_TOPICS = contract.STEP_TOPICS + contract.TRIAL_TOPICS
+DEFAULT_TOPICS = contract.STEP_TOPICS + contract.TRIAL_TOPICS + contract.VIEW_TOPICS
 RUN_CONFIG_TOPIC = contract.RUN_CONFIG
 #: How often topics still waiting for a publisher (to learn their type) are looked up.
 DISCOVERY_PERIOD = 0.5
