@@ -62,6 +62,8 @@ setup(
     python_requires='>=3.10',
     packages=find_packages(include=['sutton_rl', 'sutton_rl.*', 'sutton_rl_env', 'sutton_rl_env.*']),
     data_files=data_files,
+    # The paper's numbers (sutton_rl.results.paper): reports compare with them, not with docs/.
+    package_data={'sutton_rl.results': ['paper.json']},
     install_requires=[
         'numpy',
         'numba>=0.68',
@@ -74,7 +76,8 @@ setup(
     # The Gymnasium layer (sutton_rl_env.gym, the gymnasium_id plant) and sweeps on a Ray
     # cluster (sutton-rl sweep --ray, sutton_rl.sweep.ray_backend): optional; the core, the
     # plants, the nodes and local sweeps work without them.
-    extras_require={'gym': ['gymnasium>=1,<2'], 'ray': ['ray[client]>=2.6,<3']},
+    # sutton-rl watch (sutton_rl.apps.watch): the Foxglove SDK, pinned (it speaks foxglove.sdk.v1).
+    extras_require={'gym': ['gymnasium>=1,<2'], 'ray': ['ray[client]>=2.6,<3'], 'watch': ['foxglove-sdk==0.30.0']},
     zip_safe=True,
     entry_points={
         'console_scripts': [

@@ -93,7 +93,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--results", nargs="+", default=[], type=Path, metavar="DIR",
                    help="sweep output directories (or their results.json) whose cells join the sweep and best-alpha "
                         "figures, e.g. sweeps run with --no-record")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="directory for the figures, CSVs, summary")
+    p.add_argument("--out", type=Path, metavar="DIR", help="directory for the figures, CSVs, summary (needed "
+                                                           "unless --html is given)")
+    p.add_argument("--html", type=Path, metavar="FILE",
+                   help="also write one self-contained HTML report (figures as inline SVG, the tables, the "
+                        "configuration and seeds, the comparison with the paper), atomically")
     p.add_argument("--first", type=_positive, default=None, metavar="N",
                    help="trials averaged in the sweep (default per task: mountain car 20, puddle world 40, "
                         "others all)")
@@ -136,6 +140,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.logs and not args.results:
         print("sutton-rl analyze: give recordings (LOG...) or --results DIR...", file=sys.stderr)
         return 2
+    if args.out is None and args.html is None:
+        print("sutton-rl analyze: give --out DIR, --html FILE, or both", file=sys.stderr)
+        return 2
     results: list[SweepRow] = []
     for path in args.results:
         try:
@@ -151,14 +158,42 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not logs and not results:
         print("sutton-rl analyze: no readable log", file=sys.stderr)
         return 1
+    metric = None if args.metric == "auto" else args.metric
+    table = (sweep_table(logs, args.first, metric) if logs else []) + results
+    text = None
+    if args.out is not None:
+        text = _write_figures(args, logs, results, table, errors, metric)
+    if args.html is not None:
+        if text is None:
+            text = _summary_text(args, logs, results, errors, metric, completeness_lines(logs))
+        from sutton_rl.results.report import build_report, write_report
+
+        page = build_report(logs, table, text, sources=[str(p) for p in [*args.logs, *args.results]],
+                            grid=args.grid, per_task=args.max_surfaces)
+        try:
+            write_report(args.html, page)
+        except OSError as exc:
+            print(f"sutton-rl analyze: cannot write {args.html}: {exc}", file=sys.stderr)
+            return 1
+        print(f"wrote {args.html} ({len(page.encode()):,} bytes)")
+    return 0
+
+
+def _summary_text(args, logs, results, errors, metric, extra) -> str:
+    text = (summarize(logs, args.first, metric, errors) if logs else "") + "".join(f"{e}\n" for e in extra)
+    if results:
+        text += f"{len(results)} sweep cells read from {len(args.results)} results file(s)\n"
+    return text
+
+
+def _write_figures(args, logs, results, table, errors, metric) -> str:
+    """The figures, CSVs and summary.txt into ``--out``; the summary's text."""
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    metric = None if args.metric == "auto" else args.metric
     written: list[Path] = []
     extra: list[str] = []
     if "curves" in args.figures and logs:
         written += plot_learning_curves(learning_curves(logs, metric), out, log_y=args.log_y)
-    table = (sweep_table(logs, args.first, metric) if logs else []) + results
     if "sweep" in args.figures:
         written += plot_sweep(table, out, ymax=args.ymax)
     if "best_alpha" in args.figures:
@@ -169,14 +204,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         written += paths
         extra += notes
     extra += completeness_lines(logs)
-    text = (summarize(logs, args.first, metric, errors) if logs else "") + "".join(f"{e}\n" for e in extra)
-    if results:
-        text += f"{len(results)} sweep cells read from {len(args.results)} results file(s)\n"
+    text = _summary_text(args, logs, results, errors, metric, extra)
     (out / "summary.txt").write_text(text, encoding="utf-8")
     written.append(out / "summary.txt")
     print(text, end="")
     print(f"wrote {len(written)} files to {out}")
-    return 0
+    return text
 
 
 if __name__ == "__main__":
