@@ -73,6 +73,7 @@ from sutton_rl.learner import (
 from sutton_rl.ros.discovery import OtherLearners, SettleWait, Verdict, other_learners, writer_ids
 from sutton_rl.ros.learner_outputs import RunOutputs, float64_payload
 from sutton_rl.ros.learner_params import declare_parameters, help_text, parameter_values
+from sutton_rl.ros.learner_views import LearnerViews
 from sutton_rl.ros.main import FLUSH_TIMEOUT_S, TEARDOWN_TIMEOUT_S, output_not_written
 from sutton_rl.ros.params import check_command_line, command_line_fqn, given_flag
 from sutton_rl.ros.qos import STEP_QOS, profile
@@ -134,6 +135,7 @@ class LearnerNode(Node):
         self._lease_sub = self.create_subscription(String, LEASE_TOPIC, self._on_lease, STEP_QOS, raw=True)
         self._action_pub = self.create_publisher(Int64MultiArray, "action", STEP_QOS)
         self._out = RunOutputs(self)
+        self.views = LearnerViews(self)  # value_image, learning_curve
         self._reset = self.create_client(Trigger, "reset")
         self.create_service(Trigger, "start_run", self._srv_start)
         self.create_service(Trigger, "stop_run", self._srv_stop)
@@ -592,7 +594,7 @@ class LearnerNode(Node):
             self._clean = False
         if not self.context.ok():
             return  # after a signal: nothing can be sent any more (weights_out is still saved)
-        self._out.trial(rec, self.learner.obs_dim)
+        self.views.trial(self._out.trial(rec, self.learner.obs_dim))
         if rec.end == DIVERGED:
             self.get_logger().warning(
                 f"trial {rec.trial}: the TD error or a weight became inf/NaN at step {rec.steps}: that update was not "
@@ -605,6 +607,7 @@ class LearnerNode(Node):
         if not self.context.ok():
             return
         self._out.weights(self.config.run, self.learner.trials_done, w)
+        self.views.weights(w, self.config.agent, self.config.task.name)
 
     def flush(self, timeout_s: float = FLUSH_TIMEOUT_S) -> None:
         """Wait until subscribers acknowledged the per-trial messages and the actions (before exiting).

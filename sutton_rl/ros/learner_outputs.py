@@ -52,13 +52,15 @@ class RunOutputs:
         """The run's configuration (latched: a recorder that comes late still gets it)."""
         self.config_pub.publish(String(data=json.dumps(config.to_dict())))
 
-    def trial(self, rec: TrialRecord, obs_dim: int) -> None:
-        """A trial's summary, then its trajectory."""
-        self.summary.publish(Float64MultiArray(data=summary_array(
-            rec.run, rec.trial, rec.steps, rec.ret, rec.end, rec.clamped, rec.plant_trial, len(rec.overridden)).tolist()))
+    def trial(self, rec: TrialRecord, obs_dim: int) -> np.ndarray:
+        """A trial's summary, then its trajectory; the summary's array."""
+        summary = summary_array(rec.run, rec.trial, rec.steps, rec.ret, rec.end, rec.clamped, rec.plant_trial,
+                                len(rec.overridden))
+        self.summary.publish(Float64MultiArray(data=summary.tolist()))
         msg = Float64MultiArray(data=trajectory_data(rec.run, rec.trial, rec.rows, rec.overridden))
         set_layout(msg, trajectory_layout(rec.rows.shape[0], obs_dim, len(rec.overridden)))
         self.trajectory.publish(msg)
+        return summary
 
     def weights(self, run: int, trials_done: int, w: np.ndarray) -> None:
         """The weights after ``trials_done`` trials of run ``run`` (latched)."""

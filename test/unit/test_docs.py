@@ -592,7 +592,12 @@ def check_command(line: str) -> list[str]:
             return [f"{where}: no launch file launch/{words[3]}"]
         names = {w.partition(":=")[0] for w in words[4:] if ":=" in w}
         return [f"{where}: the launch files have no argument {n}" for n in sorted(names - launch_arguments())]
-    return [f"{where}: not a command this test knows (make, sutton-rl, ros2 run/launch sutton_rl)"]
+    if words[:3] == ["ros2", "lifecycle", "set"] and len(words) == 5:
+        # ros2lifecycle's transitions (lifecycle_msgs/msg/Transition labels a managed learner serves)
+        allowed = {"configure", "cleanup", "activate", "deactivate", "shutdown"}
+        return [] if words[4] in allowed else [f"{where}: no lifecycle transition {words[4]}"]
+    return [f"{where}: not a command this test knows (make, sutton-rl, ros2 run/launch sutton_rl, "
+            "ros2 lifecycle set)"]
 
 
 def test_readme_commands_name_real_targets_programs_options_and_files() -> None:
