@@ -87,8 +87,8 @@ def _names(text: str | None) -> tuple[str, ...]:
 
 
 def _fast(args: argparse.Namespace, sweep: SweepConfig, recordings: Path | None) -> Backend:
-    if args.pairs is not None or args.namespaces or args.discover:
-        raise ModeUnavailable("--pairs, --namespaces and --discover are options of --mode graph")
+    if args.pairs is not None or args.namespaces or args.discover or args.clock_dt:
+        raise ModeUnavailable("--pairs, --namespaces, --discover and --clock-dt are options of --mode graph")
     if args.ray is None:
         return FastBackend(threads=args.threads, recordings=recordings, snapshot_every=sweep.snapshot_every)
     from sutton_rl.sweep.ray_backend import RayBackend, RayConfig, RayUnavailable
@@ -123,7 +123,7 @@ def _graph(args: argparse.Namespace, sweep: SweepConfig, recordings: Path | None
     try:
         cfg = GraphConfig(spawn=args.pairs or 0, namespaces=_names(args.namespaces),
                           trial_timeout=args.trial_timeout, log_dir=str(args.out_path / "graph_logs"),
-                          ros_args=args.ros_args)
+                          ros_args=args.ros_args, clock_dt=args.clock_dt)
     except ValueError as exc:
         raise ModeUnavailable(str(exc)) from None
     return GraphBackend(cfg, recordings=recordings, snapshot_every=sweep.snapshot_every)
@@ -194,6 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="graph mode: comma-separated namespaces of running pairs, e.g. /hostA/p0,/hostB/p0")
     pg.add_argument("--discover", action="store_true",
                     help="graph mode: use the pairs found in the ROS domain (learners serving start_run)")
+    p.add_argument("--clock-dt", type=float, default=0.0, metavar="S",
+                   help="graph mode with --pairs: each pair runs in simulated time, S seconds a step on its own "
+                        "<ns>/clock (default 0: wall time)")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="fast mode on Ray (pip install \"sutton_rl[ray]\"): no ADDRESS or 'local' starts a Ray "
                         "instance here (--threads: its CPUs); 'auto', HOST:PORT or ray://HOST:PORT uses a running "
@@ -451,6 +454,7 @@ class ManagerParams:
     discover: bool = False
     ray: str = ""
     trial_timeout: float = 30.0
+    clock_dt: float = 0.0
     plan: bool = False
     quiet: bool = False
     figures: bool = True
@@ -471,6 +475,8 @@ class ManagerParams:
             bad("pairs", "an integer >= 1, or 0 for none")
         if not (math.isfinite(self.trial_timeout) and self.trial_timeout > 0):
             bad("trial_timeout", "seconds > 0")
+        if not (math.isfinite(self.clock_dt) and 0 <= self.clock_dt <= 3600):
+            bad("clock_dt", "seconds in [0, 3600] (0: wall time)")
         if self.ray:
             from sutton_rl.sweep.ray_backend import check_address
 
@@ -484,7 +490,8 @@ class ManagerParams:
         return argparse.Namespace(
             file=self.sweep, out=self.out or None, threads=self.threads or None, fresh=self.fresh, mode=self.mode,
             pairs=self.pairs or None, namespaces=self.namespaces or None, discover=self.discover,
-            ray=self.ray or None, trial_timeout=self.trial_timeout, record=self.record, plan=self.plan,
+            ray=self.ray or None, trial_timeout=self.trial_timeout, clock_dt=self.clock_dt, record=self.record,
+            plan=self.plan,
             quiet=self.quiet, figures=self.figures, allow_large=self.allow_large, ros_args=tuple(ros_args))
 
 
@@ -505,6 +512,8 @@ PARAMETER_DOCS: dict[str, str] = {
     "ray": "fast mode on Ray: local (a Ray instance started here), auto, HOST:PORT or ray://HOST:PORT "
            "(a running cluster); empty: no Ray",
     "trial_timeout": "graph mode: seconds without a trial summary (plus max_steps/200) before a pair is given up",
+    "clock_dt": "graph mode with pairs: each pair runs in simulated time, this many seconds a step on its own "
+                "<ns>/clock (0: wall time)",
     "plan": "print the cells, runs, an upper bound of agent-steps, memory and MCAP bytes; run nothing",
     "allow_large": "run a sweep larger than the cell or run limit, the free memory or disk",
     "quiet": "no progress line",

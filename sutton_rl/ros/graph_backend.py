@@ -147,6 +147,7 @@ class GraphConfig:
     max_respawns: int = 2
     log_dir: str | None = None
     ros_args: tuple[str, ...] = ()
+    clock_dt: float = 0.0
     lease_timeout: float = 10.0
     replay: bool = True
 
@@ -173,6 +174,13 @@ class GraphConfig:
             raise ValueError(f"GraphConfig.max_respawns = {self.max_respawns!r} is not allowed; "
                              "allowed: an integer >= 0")
         object.__setattr__(self, "ros_args", tuple(self.ros_args))
+        v = self.clock_dt
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= v <= 3600:
+            raise ValueError(f"GraphConfig.clock_dt = {v!r} is not allowed; allowed: seconds in [0, 3600] "
+                             "(0: wall time)")
+        if v and not self.spawn:
+            raise ValueError(f"GraphConfig.clock_dt = {v!r} is not allowed without spawn; allowed: 0 (pairs this "
+                             "manager did not start keep the clock they were started with)")
 
 
 # ============================================================================ the backend
@@ -306,11 +314,15 @@ class GraphBackend:
         # Not all digits, so that -p reads it as a string: this process, this namespace.
         instance = f"sweep_{os.getpid()}{ns.replace('/', '_')}"
         py = sys.executable
+        # With clock_dt the pair runs in its own simulated time: the plant publishes <ns>/clock,
+        # the learner follows it (its liveness timeouts stay on wall time).
+        dt = float(self.config.clock_dt)
+        sim = (["-p", f"clock_dt:={dt}"], ["-p", "use_sim_time:=true", "-r", "/clock:=clock"]) if dt else ([], [])
         cmds = {
-            "plant_host": [py, "-m", "sutton_rl.ros.plant_host", "--ros-args", "-r", f"__ns:={ns}"],
+            "plant_host": [py, "-m", "sutton_rl.ros.plant_host", "--ros-args", "-r", f"__ns:={ns}", *sim[0]],
             "learner": [py, "-m", "sutton_rl.apps.cli", "learner", "--ros-args", "-r", f"__ns:={ns}",
                         "-p", "autostart:=false", "-p", f"plant_timeout:={float(self.config.plant_timeout)}",
-                        "-p", f"instance:={instance}"],
+                        "-p", f"instance:={instance}", *sim[1]],
         }
         procs: dict[str, Child] = {}
         env = _child_env()

@@ -152,6 +152,8 @@ class PlantNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         c = self._config
         timing = f"realtime at {c.rate_hz:g} Hz, action_timeout {c.action_timeout:g} s, " if realtime else "lockstep, "
+        if self._clock is not None:
+            timing += f"{c.clock_dt:g} s a step on {self.resolve_topic_name('clock')}, "
         self.get_logger().info(
             f"plant {self._describe()} ({timing}seed {c.seed}, safe_action {c.safe_action}, "
             f"max_steps {c.max_steps or 'none'}) serving {self.resolve_topic_name('reset')}"

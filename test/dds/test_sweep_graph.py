@@ -142,6 +142,16 @@ def test_graph_mode_equals_fast_mode_trial_for_trial(tiny, fast_outcomes, tmp_pa
     assert len(list((g / "graph_logs").glob("*.log"))) == 4
 
 
+def test_graph_mode_in_simulated_time_equals_fast_mode(tiny, fast_outcomes, tmp_path):
+    """`--clock-dt`: each spawned pair runs on its own <ns>/clock (plant publishes, learner follows); same trials."""
+    g = tmp_path / "graph"
+    assert experiment_manager.main([str(tiny), "--mode", "graph", "--pairs", "1", "--clock-dt", "0.01", "--out",
+                                    str(g), "--no-record", "--quiet", "--no-figures"]) == 0
+    _assert_same(_journal(g / "journal.jsonl"), fast_outcomes)
+    host_log = (g / "graph_logs" / "w0_plant_host.log").read_text()
+    assert "0.01 s a step on /w0/clock" in host_log, host_log
+
+
 DIVERGING = dict(TINY, name="diverging", traces=["accumulate"], alphas=[2.5], max_steps=5000)
 
 
