@@ -2,7 +2,7 @@
 
 A :class:`~sutton_rl.ros.learner_lifecycle.ManagedLearnerNode` and a lock-step plant node share
 one private context; the transitions are triggered as ``ros2 lifecycle set`` would have the
-node do them (test/dds/test_managed_learner.py calls ``~/change_state`` from another process).
+node do them (test/dds/test_managed_learner_process.py calls ``~/change_state`` from another process).
 """
 
 from __future__ import annotations

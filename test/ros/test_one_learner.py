@@ -3,7 +3,7 @@
 Two learners on one plant both reset it and step it: both runs lose trials, and the only
 hint used to be a reset mismatch.  In one private context the graph lists every node at
 once, so the wait for a listed learner to leave (25 s in the product, for a killed one's
-DDS lease) is shortened here; test/dds/test_one_learner.py runs the real wait across
+DDS lease) is shortened here; test/dds/test_one_learner_process.py runs the real wait across
 processes.
 """
 
