@@ -28,7 +28,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 # data_files paths must stay relative for wheels, so chdir to be sure.
 os.chdir(HERE)
 
-ROS_EXECUTABLES = ('learner', 'plant', 'plant_host', 'record', 'experiment_manager', 'demo', 'check_plant')
+ROS_EXECUTABLES = ('learner', 'plant', 'plant_host', 'record', 'experiment_manager', 'demo', 'check_plant',
+                   'adapter')
 
 
 def read_version():
@@ -49,7 +50,8 @@ data_files = [
     ('share/' + PACKAGE, ['package.xml']),
     ('lib/' + PACKAGE, ['ros_exec/' + name for name in ROS_EXECUTABLES]),
 ]
-for subdir, pattern in (('config', 'config/*.yaml'), ('launch', 'launch/*.py')):
+for subdir, pattern in (('config', 'config/*.yaml'), ('config/adapters', 'config/adapters/*.yaml'),
+                        ('launch', 'launch/*.py')):
     found = files(pattern)
     if found:
         data_files.append(('share/%s/%s' % (PACKAGE, subdir), found))

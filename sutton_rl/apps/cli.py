@@ -58,6 +58,8 @@ COMMANDS: dict[str, Command] = {
                      'run a sweep of learning experiments (sweep FILE [options])'),
     'plant_host': Command('sutton_rl.ros.plant_host', 'plant_host_main',
                           'ROS 2 node: a plant the sweep manager can reseed between runs'),
+    'adapter': Command('sutton_rl.ros.adapter', 'main',
+                       "ROS 2 node: a robot's own topics as a contract plant (-p config_file:=FILE)"),
     'check-plant': Command('sutton_rl.ros.check_plant', 'main',
                            'check a plant on the graph against the topic contract (PASS/WARN/FAIL per rule)'),
     'check_plant': Command('sutton_rl.ros.check_plant', 'main',
@@ -136,7 +138,7 @@ def resolve(name: str):
 
 _ROS_MODULES = frozenset({
     'rclpy', 'std_msgs', 'std_srvs', 'sensor_msgs', 'ament_index_python',
-    'builtin_interfaces', 'rcl_interfaces', 'rosidl_runtime_py',
+    'builtin_interfaces', 'rcl_interfaces', 'rosidl_runtime_py', 'geometry_msgs', 'nav_msgs',
 })
 
 
