@@ -403,9 +403,9 @@ def main(argv: list[str] | None = None) -> int:
     refused = check_command_line(PROG, args, _usage)
     if refused is not None:
         return refused
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
 
-    return run_node(PROG, args, lambda ctx: AdapterNode(context=ctx), SingleThreadedExecutor, spin=spin_slice,
+    return run_node(PROG, args, lambda ctx: AdapterNode(context=ctx), EventsExecutor, spin=spin_slice,
                     finish=lambda node: node.flush(), errors=(ValueError, ParameterException),
                     teardown_timeout=TEARDOWN_TIMEOUT_S)
 

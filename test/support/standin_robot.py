@@ -33,7 +33,9 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Twist
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.task import Future
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -119,10 +121,15 @@ def main(argv: list[str]) -> int:
         except ValueError as exc:
             print(f"standin_robot: {exc}", file=sys.stderr)
             return 2
-        executor = SingleThreadedExecutor(context=context)
+        # The events executor: the stand-in must not be the slow hop of a lock-step round trip
+        # (measured through check-plant: 95 steps/s with single-threaded executors, 509 with these).
+        # It spins in slices: its spin() without a timeout was seen never to run a callback.
+        executor = EventsExecutor(context=context)
         executor.add_node(node)
+        never = Future()
         try:
-            executor.spin()
+            while context.ok():
+                executor.spin_until_future_complete(never, timeout_sec=0.1)
         except (ExternalShutdownException, KeyboardInterrupt):
             pass
         except RuntimeError:
