@@ -294,7 +294,6 @@ class AdapterNode(PlantNode):
     # -- contract side ----------------------------------------------------------------
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        c: AdapterConfig = self._config
         core: AdapterCore = self._core
         k = max(core.trial, self._pending.trial if self._pending is not None else -1) + 1
         core.abort()
