@@ -149,9 +149,9 @@ def test_a_raising_reward_and_a_silent_topic_abort_their_trial_and_the_run_goes_
     stand-in's physics step 60). Each is aborted with one line naming it; trials 2 and 3 run."""
     monkeypatch.setenv("PYTHONPATH", ENV["PYTHONPATH"])
     config = _adapter_file(tmp_path, "faults", reward={"function": "standin_reward:raises_once"}, goal=None,
-                           plant_timeout=0.5)
+                           plant_timeout=1.0)
     run, robot_log = _learn(tmp_path, "faults", config, ["-p", "silent_step:=60"],
-                            ["-p", "max_steps:=100", "-p", "plant_timeout:=1.5"], 4)
+                            ["-p", "max_steps:=100", "-p", "plant_timeout:=2.5"], 4)
     assert run.ends[:2] == [END_ABORTED, END_ABORTED], (run.ends, run.plant_log[-3000:])
     assert set(run.ends[2:]) <= {END_GOAL, END_TRUNCATED} and min(run.steps[2:]) > 0, run.ends
     assert "trial 0 aborted at step 29: reward function standin_reward:raises_once raised RuntimeError: " \

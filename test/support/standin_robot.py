@@ -65,6 +65,11 @@ class StandInRobot(Node):
             raise ValueError(f"mode = {self.mode!r} (stepped or free), dt = {self.dt}, speed = {speed} (> 0)")
         self.params = MountainCarConfig(start=start).to_params()
         self.rng = stream_states(seed)
+        # Load the compiled kernels now (on copies), not in the first reset call: under load a
+        # first call that compiles was measured to take longer than an adapter's 0.5 s plant_timeout.
+        scratch = np.zeros(2)
+        reset(scratch, self.params, self.rng.copy())
+        step(scratch, 1, self.params, self.rng.copy())
         self.x = np.array([-0.5, 0.0])  # at rest until the first reset (which takes the first start draw)
         self.throttle = 0
         self.steps = 0
