@@ -161,7 +161,8 @@ def check_types(obs: Observations) -> Verdict:
     """Publishers of ``state``/``reward``, the subscription of ``action`` and the ``reset`` server, by type."""
     faults = []
     want = contract.TOPICS
-    for name, eps, role in ((contract.STATE, obs.state_pubs, "publisher"), (contract.REWARD, obs.reward_pubs, "publisher"),
+    for name, eps, role in ((contract.STATE, obs.state_pubs, "publisher"),
+                            (contract.REWARD, obs.reward_pubs, "publisher"),
                             (contract.ACTION, obs.action_subs, "subscription")):
         if not eps:
             faults.append(f"no {role} of {_name(obs, name)}")
@@ -170,7 +171,8 @@ def check_types(obs: Observations) -> Verdict:
     faults += [f"{e.node} serves {_name(obs, contract.RESET)} as {e.type}, not {contract.TRIGGER}"
                for e in obs.reset_servers if e.type != contract.TRIGGER]
     nodes = sorted({e.node for e in obs.state_pubs + obs.reward_pubs + obs.action_subs + obs.reset_servers})
-    return _verdict("types", faults, f"state, reward, action and reset as the contract says (plant: {', '.join(nodes)})")
+    return _verdict("types", faults,
+                    f"state, reward, action and reset as the contract says (plant: {', '.join(nodes)})")
 
 
 def check_qos(obs: Observations) -> Verdict:
@@ -457,8 +459,10 @@ def _probe_faults(obs: Observations, rule: str) -> tuple[list[str], int]:
             extra = [m for m in inside if m.key()[1] > p.step + 1]
             if early or wrong or extra:
                 seen = early or wrong or extra
-                faults.append(f"after {sent} at step {p.step} the plant stepped: {', '.join(m.show() for m in seen[:2])}"
-                              + (f" (before the valid action [{p.trial}, {p.step}, {p.confirm}] was sent)" if early else ""))
+                faults.append(f"after {sent} at step {p.step} the plant stepped: "
+                              f"{', '.join(m.show() for m in seen[:2])}"
+                              + (f" (before the valid action [{p.trial}, {p.step}, {p.confirm}] was sent)"
+                                 if early else ""))
         else:
             bad = [m for m in inside if trust and len(m.data) > 3
                    and (m.data[3] == p.value or not obs.valid_action(m.data[3]))]
@@ -591,8 +595,8 @@ def check_rate(obs: Observations) -> Verdict:
         return Verdict(rule, INFO_, f"{hz:.3g} steps/s (real-time, median interval)") if hz else \
             _skip("rate", "too few steps")
     if obs.drive_steps and obs.drive_time > 0:
-        return Verdict(rule, INFO_, f"{obs.drive_steps / obs.drive_time:.0f} steps/s ({obs.drive_steps} lock-step round "
-                                    f"trips through this checker in {obs.drive_time:.2f} s)")
+        return Verdict(rule, INFO_, f"{obs.drive_steps / obs.drive_time:.0f} steps/s ({obs.drive_steps} lock-step "
+                                    f"round trips through this checker in {obs.drive_time:.2f} s)")
     return _skip("rate", obs.skipped or "no lock-step round trip timed")
 
 

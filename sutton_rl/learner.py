@@ -116,7 +116,8 @@ class LearnerConfig:
         obs_dim = self.task.interface.obs_dim  # the plant's interface: registered spec or the config's description
         if len(self.agent.tiles.low) != obs_dim:
             raise ConfigError(
-                f"tiles.low = {[float(v) for v in self.agent.tiles.low]} is invalid: {obs_dim} bounds for task {self.task.name}"
+                f"tiles.low = {[float(v) for v in self.agent.tiles.low]} is invalid: "
+                f"{obs_dim} bounds for task {self.task.name}"
             )
         for name, low in (("trials", 0), ("seed", 0), ("run", 0), ("snapshot_every", 0)):
             value = getattr(self, name)
@@ -125,7 +126,9 @@ class LearnerConfig:
         if not isinstance(self.plant_timeout, (int, float)) or not 0 < self.plant_timeout <= 3600:
             raise ConfigError(f"plant_timeout = {self.plant_timeout!r} is invalid: seconds in (0, 3600]")
         if self.out_of_bounds not in OUT_OF_BOUNDS_MODES:
-            raise ConfigError(f"out_of_bounds = {self.out_of_bounds!r} is invalid: one of {', '.join(OUT_OF_BOUNDS_MODES)}")
+            raise ConfigError(
+                f"out_of_bounds = {self.out_of_bounds!r} is invalid: one of {', '.join(OUT_OF_BOUNDS_MODES)}"
+            )
         limit = self.reward_limit
         if not isinstance(limit, (int, float)) or isinstance(limit, bool) or not 0 < limit < math.inf:
             raise ConfigError(f"reward_limit = {limit!r} is invalid: a finite number > 0 (default {REWARD_LIMIT:g})")
@@ -182,7 +185,8 @@ PARAMETER_DOCS: dict[str, str] = {
     "weights_out": "save weights to this .npz at run end ('' for none)",
     "out_of_bounds": "a non-terminal state outside the tile bounds: clamp (into the edge tiles, counted per trial) "
                      "or drop (the trial then aborts)",
-    "reward_limit": f"a reward r with |r| above this is refused (dropped with the reason), > 0 (default {REWARD_LIMIT:g})",
+    "reward_limit": "a reward r with |r| above this is refused (dropped with the reason), "
+                    f"> 0 (default {REWARD_LIMIT:g})",
 }
 
 
@@ -227,7 +231,9 @@ def default_experiment(config_file: str = "", variant: str = "") -> ExperimentCo
     if config_file:
         return load_experiment(config_file, variant or None)
     agent = AgentConfig(
-        tiles=tile_coder_from_dict({"tilings": [{"dims": [0, 1], "intervals": [9, 9], "count": 10}]}, task_bounds("mountain_car")),
+        tiles=tile_coder_from_dict(
+            {"tilings": [{"dims": [0, 1], "intervals": [9, 9], "count": 10}]}, task_bounds("mountain_car")
+        ),
         alpha=0.5,
         lam=0.9,
         epsilon=0.0,

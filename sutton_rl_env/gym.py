@@ -112,13 +112,19 @@ class SuttonEnv(gymnasium.Env):
 
 
 class MountainCarEnv(SuttonEnv):
-    """Mountain car (Sutton 1996) as ``sutton_rl/MountainCar-v0``; see :class:`sutton_rl_env.mountain_car.MountainCar`."""
+    """Mountain car (Sutton 1996) as ``sutton_rl/MountainCar-v0``.
+
+    See :class:`sutton_rl_env.mountain_car.MountainCar`.
+    """
 
     task = "mountain_car"
 
 
 class PuddleWorldEnv(SuttonEnv):
-    """Puddle world (Sutton 1996) as ``sutton_rl/PuddleWorld-v0``; see :class:`sutton_rl_env.puddle_world.PuddleWorld`."""
+    """Puddle world (Sutton 1996) as ``sutton_rl/PuddleWorld-v0``.
+
+    See :class:`sutton_rl_env.puddle_world.PuddleWorld`.
+    """
 
     task = "puddle_world"
 
@@ -180,7 +186,8 @@ def close_matches(env_id: str, n: int = 5) -> list[str]:
 def _unknown(env_id: str, why: str) -> GymnasiumError:
     matches = close_matches(env_id)
     hint = (f"close matches: {', '.join(matches)}" if matches
-            else f"none close among the {len(gymnasium.registry)} registered ids (gymnasium.pprint_registry() lists them)")
+            else f"none close among the {len(gymnasium.registry)} registered ids "
+                 "(gymnasium.pprint_registry() lists them)")
     return GymnasiumError(f"gymnasium_id = {env_id!r} is not a registered Gymnasium environment ({why}); {hint}")
 
 

@@ -134,7 +134,8 @@ def qos_from_yaml(text: str) -> tuple[QosProfile, ...]:
         try:
             out.append(QosProfile(
                 history=str(item.get("history", "keep_last")), depth=int(item.get("depth", 0)),
-                reliability=str(item.get("reliability", "reliable")), durability=str(item.get("durability", "volatile")),
+                reliability=str(item.get("reliability", "reliable")),
+                durability=str(item.get("durability", "volatile")),
                 deadline_ns=ns(item.get("deadline")), lifespan_ns=ns(item.get("lifespan")),
                 liveliness=str(item.get("liveliness", "automatic")),
                 liveliness_lease_duration_ns=ns(item.get("liveliness_lease_duration")),
@@ -173,7 +174,8 @@ def normalize_type(type_name: str) -> str:
     """``pkg/Type`` or ``pkg/msg/Type`` -> ``pkg/msg/Type``; ValueError otherwise."""
     m = _TYPE_NAME.match(type_name)
     if not m:
-        raise ValueError(f"message type {type_name!r} is invalid: use pkg/msg/Type, e.g. {contract.FLOAT64_MULTI_ARRAY}")
+        raise ValueError(f"message type {type_name!r} is invalid: use pkg/msg/Type, "
+                         f"e.g. {contract.FLOAT64_MULTI_ARRAY}")
     return f"{m.group(1)}/msg/{m.group(3)}"
 
 

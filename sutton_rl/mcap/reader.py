@@ -428,7 +428,8 @@ class _Reader:
     def _message(self, msg: Message, pos: int, ordinal: int) -> None:
         ch = self.channels.get(msg.channel_id)
         if ch is None:
-            self._note_once("messages on unknown channels", f"a message on unknown channel {msg.channel_id} was skipped")
+            self._note_once("messages on unknown channels",
+                            f"a message on unknown channel {msg.channel_id} was skipped")
             return
         ns, _, topic = ch.topic.rpartition("/")
         if topic in contract.STEP_TOPICS:  # graph mode: counted, for the per-step completeness
@@ -473,7 +474,8 @@ class _Reader:
             ledger.saw_summary(data)
             return
         if len(data) < contract.TRIAL_HEADER or off < contract.TRIAL_HEADER:
-            self._note_once(f"bad {topic} messages", f"a {ch.topic} message without its [run, trial] header was skipped")
+            self._note_once(f"bad {topic} messages",
+                            f"a {ch.topic} message without its [run, trial] header was skipped")
             return
         key = contract.trial_key(data)
         if key is None:
@@ -486,7 +488,8 @@ class _Reader:
             return
         if len(dims) < 2 or dims[0][1] * dims[1][1] != len(data) - off:
             self._note_once(f"bad {topic} messages",
-                            f"a {ch.topic} message whose layout does not match its {len(data) - off} weights was skipped")
+                            f"a {ch.topic} message whose layout does not match its {len(data) - off} weights "
+                            "was skipped")
             return
         w = np.array(data[off:], dtype=np.float64).reshape(dims[0][1], dims[1][1])
         self.weights.append(WeightSnapshot(ns, run, trial, w))

@@ -50,7 +50,8 @@ class Run:
     max_steps: int | None
     announced_trials: int | None  # trials per run the recording's metadata announces
     sources: tuple[Path, ...]
-    diverged: bool = False  # a trial ended diverged, or its last weight snapshot holds inf/NaN (results.model.run_diverged)
+    # a trial ended diverged, or its last weight snapshot holds inf/NaN (results.model.run_diverged)
+    diverged: bool = False
     #: A prediction task's RMS value error after each trial (aligned with ``trials``), from the
     #: weight snapshots taken after it (NaN where there is none); ``None`` for a control task.
     errors: np.ndarray | None = None

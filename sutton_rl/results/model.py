@@ -158,7 +158,8 @@ def best_alphas(results: Sequence[CellResult]) -> list[BestAlpha]:
 
 def format_best_table(rows: Sequence[BestAlpha]) -> str:
     """The best-α table as text: one line per task, trace and λ."""
-    head = f"{'task':<14} {'trace':<10} {'lambda':>6} {'best α':>7} {'measure ± s.e.':>20} {'capped':>13} {'diverged α':>10}"
+    head = (f"{'task':<14} {'trace':<10} {'lambda':>6} {'best α':>7} {'measure ± s.e.':>20} "
+            f"{'capped':>13} {'diverged α':>10}")
     lines = [head, "-" * len(head)]
     for r in rows:
         if r.alpha is None:

@@ -98,9 +98,9 @@ def plot_learning_curves(data: Sequence[CurveSet], out: str | Path, log_y: bool 
                              float(c.stats["mean"][j]), float(c.stats["se"][j]), float(c.stats["median"][j]),
                              float(c.stats["q25"][j]), float(c.stats["q75"][j]), int(c.truncated[j]),
                              int(c.aborted[j]), float(c.typical[j])])
-        written.append(_write_csv(out / f"{stem}.csv",
-                                  ["task", "trace", "lambda", "alpha", "group", "trial", "runs", f"mean_{cs.metric.name}",
-                                   "se", "median", "q25", "q75", "truncated_runs", "aborted_runs", "typical_run"], rows))
+        header = ["task", "trace", "lambda", "alpha", "group", "trial", "runs", f"mean_{cs.metric.name}",
+                  "se", "median", "q25", "q75", "truncated_runs", "aborted_runs", "typical_run"]
+        written.append(_write_csv(out / f"{stem}.csv", header, rows))
         single = len(cs.curves) <= MAX_CURVES_PER_PANEL
         if single:
             panels: list[tuple[str | None, list[Curve]] | None] = [(None, list(cs.curves))]
@@ -125,7 +125,8 @@ def plot_learning_curves(data: Sequence[CurveSet], out: str | Path, log_y: bool 
             nc = 1
         nr = -(-len(panels) // nc)
         inside = len(cs.curves) <= 3  # a longer legend goes beside the panel, off the data
-        fig = Figure(figsize=(6.4 if inside else 8.6, 4.4) if single else (3.3 * nc + 1.4, 2.6 * nr + 0.9), layout="constrained")
+        size = (6.4 if inside else 8.6, 4.4) if single else (3.3 * nc + 1.4, 2.6 * nr + 0.9)
+        fig = Figure(figsize=size, layout="constrained")
         axes = fig.subplots(nr, nc, squeeze=False, sharex=True, sharey=True).ravel()
         for ax, panel in zip(axes, panels):
             if panel is None:
@@ -282,7 +283,8 @@ def plot_sweep(table: Sequence[SweepRow], out: str | Path, log_y: bool = False,
             handles.append(Line2D([], [], ls="none", marker="^", ms=6, color="black"))
             labels.append(f"above {top:g} (off scale)")
         fig.legend(handles, labels, loc="outside right center", fontsize=8)
-        fig.suptitle(f"{task_title(task)}: performance against α\n(error bars: ±1 standard error over runs)", fontsize=10)
+        fig.suptitle(f"{task_title(task)}: performance against α\n(error bars: ±1 standard error over runs)",
+                     fontsize=10)
         written += _save(fig, out, stem)
     return written
 
@@ -363,7 +365,8 @@ def plot_best_alpha(best: Sequence[BestAlpha], out: str | Path, table: Sequence[
             ax_a.plot(x, [b.alpha for b in pts], color=color, marker="o", ms=4, lw=1.0, label=name)
         m = METRICS[metric_of.get(task, next(b.measure for b in best if b.task == task))]
         nf = first_of.get(task)
-        ax.set_ylabel(f"{m.axis} at the best α" + (f",\nmean over the first {plural(nf, 'trial')}" if nf else ""), fontsize=9)
+        ax.set_ylabel(f"{m.axis} at the best α" + (f",\nmean over the first {plural(nf, 'trial')}" if nf else ""),
+                      fontsize=9)
         ax.set_title(task_title(task), fontsize=10)
         ax.grid(True, alpha=0.3)
         if top is not None:
@@ -406,16 +409,16 @@ def plot_value_surface(surface: ValueSurface, out: str | Path, stem: str | None 
     ax3.view_init(elev=32, azim=-125)
     ax2 = fig.add_subplot(1, 2, 2)
     dx, dy = (s.xs[1] - s.xs[0]) / 2, (s.ys[1] - s.ys[0]) / 2
-    mesh = ax2.imshow(s.cost, origin="lower", aspect="equal" if s.equal_aspect else "auto", cmap="viridis", interpolation="nearest",
-                      extent=(s.xs[0] - dx, s.xs[-1] + dx, s.ys[0] - dy, s.ys[-1] + dy))
+    mesh = ax2.imshow(s.cost, origin="lower", aspect="equal" if s.equal_aspect else "auto", cmap="viridis",
+                      interpolation="nearest", extent=(s.xs[0] - dx, s.xs[-1] + dx, s.ys[0] - dy, s.ys[-1] + dy))
     fig.colorbar(mesh, ax=ax2, label=r"cost to goal  $-\mathrm{max}_a\,Q(s, a)$")
     ax2.set_xlabel(s.names[0])
     ax2.set_ylabel(s.names[1])
     fixed = ""
     if s.fixed:
         fixed = "\nslice at " + ", ".join(f"{name} = {v:g}" for name, v in s.fixed.items())
-    fig.suptitle(f"{task_title(s.task)} ({s.label}): learned cost-to-goal $-\\mathrm{{max}}_a\\,Q(s, a)$ after {s.trial} trials, "
-                 f"run {s.run}{fixed}", fontsize=10)
+    fig.suptitle(f"{task_title(s.task)} ({s.label}): learned cost-to-goal $-\\mathrm{{max}}_a\\,Q(s, a)$ "
+                 f"after {s.trial} trials, run {s.run}{fixed}", fontsize=10)
     written += _save(fig, out, stem)
     return written
 

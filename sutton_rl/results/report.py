@@ -136,7 +136,8 @@ def build_report(logs: Sequence[Log], table: Sequence[SweepRow], summary: str, *
     if cmp_rows:
         body += ["<h2>Against the paper (Figure 7)</h2>",
                  "<p>The paper prints no table: its range is the one its axis spans (package data "
-                 "<code>sutton_rl/results/paper.json</code>); ours is the range over trace kinds and λ at the best α.</p>",
+                 "<code>sutton_rl/results/paper.json</code>); ours is the range over trace kinds and λ "
+                 "at the best α.</p>",
                  _table(["task", "measure", "ours", "paper", "ours / paper (mid-range)"], cmp_rows)]
     if logs:
         body += ["<h2>Configuration and seeds</h2>", _configuration(logs)]

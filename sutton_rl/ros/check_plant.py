@@ -273,7 +273,8 @@ class PlantChecker(Node):
     def _named(self) -> bool:
         """The graph names the node of each endpoint (discovery fills that in a moment after the endpoint)."""
         n = self._names
-        infos = (self.get_publishers_info_by_topic(n[contract.STATE]) + self.get_publishers_info_by_topic(n[contract.REWARD])
+        infos = (self.get_publishers_info_by_topic(n[contract.STATE])
+                 + self.get_publishers_info_by_topic(n[contract.REWARD])
                  + self.get_subscriptions_info_by_topic(n[contract.ACTION]))
         return all(not i.node_name.startswith("_NODE_") for i in infos)
 

@@ -126,8 +126,9 @@ class GraphConfig:
     ``spawn`` > 0: start that many local pairs (namespaces ``<prefix>0``, ``<prefix>1``, …);
     else ``namespaces`` (existing pairs); with neither, pairs are discovered: for
     ``discover_s`` seconds at least, then until the set found is settled (with none yet, or
-    a learner not yet serving ``start_run``, up to ``ready_timeout`` s more).  A pair is given up when it is not ready within ``ready_timeout``
-    s, a service call is unanswered for ``call_timeout`` s, or no trial summary comes for
+    a learner not yet serving ``start_run``, up to ``ready_timeout`` s more).  A pair is
+    given up when it is not ready within ``ready_timeout`` s, a service call is unanswered
+    for ``call_timeout`` s, or no trial summary comes for
     ``trial_timeout + max_steps / MIN_STEP_RATE`` s.  ``plant_timeout`` is set on the
     learners (s without a state before a trial is aborted).  ``log_dir``: the spawned
     processes' output goes to ``<log_dir>/<namespace>_<role>.log`` (None: discarded).

@@ -184,7 +184,8 @@ class Pair:
         ns = namespace
         self.learner_params = node.create_client(SetParametersAtomically, join(ns, "learner/set_parameters_atomically"))
         self.learner_get = node.create_client(GetParameters, join(ns, "learner/get_parameters"))
-        self.host_params = node.create_client(SetParametersAtomically, join(ns, f"{HOST_NODE}/set_parameters_atomically"))
+        self.host_params = node.create_client(
+            SetParametersAtomically, join(ns, f"{HOST_NODE}/set_parameters_atomically"))
         self.plant_params = node.create_client(SetParametersAtomically, join(ns, "plant/set_parameters_atomically"))
         self.start_run = node.create_client(Trigger, join(ns, "start_run"))
         self.stop_run = node.create_client(Trigger, join(ns, "stop_run"))
@@ -355,7 +356,8 @@ class Pair:
     def close(self) -> None:
         """Destroy this pair's clients, subscriptions and lease publisher (idempotent)."""
         node = self.node
-        for c in (self.learner_params, self.learner_get, self.host_params, self.plant_params, self.start_run, self.stop_run):
+        for c in (self.learner_params, self.learner_get, self.host_params, self.plant_params,
+                  self.start_run, self.stop_run):
             node.destroy_client(c)
         for s in [*self.subs, self._ready_sub]:
             node.destroy_subscription(s)
@@ -373,7 +375,8 @@ def _host_reseed(pair: Pair, job: Job) -> Future:
     params = [Parameter("task", value=task.name), Parameter("seed", value=int(job.seed)),
               Parameter("plant", value=json.dumps(dict(task.plant))),
               Parameter("generation", value=pair._want_generation)]
-    return pair.host_params.call_async(SetParametersAtomically.Request(parameters=[p.to_parameter_msg() for p in params]))
+    request = SetParametersAtomically.Request(parameters=[p.to_parameter_msg() for p in params])
+    return pair.host_params.call_async(request)
 
 
 def _host_done(pair: Pair) -> bool | str:

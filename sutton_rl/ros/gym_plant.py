@@ -151,8 +151,10 @@ class GymPlantNode(PlantNode):
                 raise ValueError(f"config_file describes task {from_file.task.name!r}, not a Gymnasium environment "
                                  "(no task.interface.gymnasium_id); serve it with -p task:=... instead")
             defaults.gymnasium_id = interface.gymnasium_id
-            defaults.gymnasium_kwargs = yaml.safe_dump(dict(interface.gymnasium_kwargs), default_flow_style=True).strip() \
+            defaults.gymnasium_kwargs = (
+                yaml.safe_dump(dict(interface.gymnasium_kwargs), default_flow_style=True).strip()
                 if interface.gymnasium_kwargs else ""
+            )
             defaults.seed = from_file.seed
         env_id = declare(self, "gymnasium_id", defaults.gymnasium_id, ParameterDescriptor(
             description="the Gymnasium environment to serve (Discrete actions, Box observations)",

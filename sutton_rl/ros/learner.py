@@ -371,7 +371,8 @@ class LearnerNode(Node):
         if self.phase is Phase.RUNNING:  # begun at its start state, before this answer
             if trial != self.learner.plant_trial:
                 self._fail_trial(f"reset answered trial {trial}, but the start state was of trial "
-                                 f"{self.learner.plant_trial}: is a second plant or a second learner in this namespace?")
+                                 f"{self.learner.plant_trial}: is a second plant or a second learner in this "
+                                 "namespace?")
             return
         if self._expected is not None and trial != self._expected:
             self._fail_trial(f"reset answered trial {trial}; expected {self._expected} (one more than the last "
@@ -537,7 +538,8 @@ class LearnerNode(Node):
         if silent <= self.config.plant_timeout:
             return
         if not learner.in_trial:
-            why = f"no start state within {silent:.1f} s of the reset call (plant_timeout {self.config.plant_timeout} s)"
+            why = (f"no start state within {silent:.1f} s of the reset call "
+                   f"(plant_timeout {self.config.plant_timeout} s)")
             if self._clean:
                 # Calling again could make the plant draw a second start state (and answer
                 # both): the run would silently leave its seed's streams, so the trial fails.

@@ -252,7 +252,8 @@ def check_command_line(prog: str, args: list[str], usage: str | Callable[[], str
     stdout (0), and anything else is one line on stderr (2): ``unexpected(rest)``, or by
     default that parameters go after ``--ros-args``.  A malformed ROS argument is one line
     too (2), ending with ``hint(rcl's message)`` where that is not empty (e.g. how to quote
-    the one parameter that takes a mapping), else with how to quote a YAML value.  Every program of :mod:`sutton_rl.ros` starts with this, so they refuse alike.
+    the one parameter that takes a mapping), else with how to quote a YAML value.  Every
+    program of :mod:`sutton_rl.ros` starts with this, so they refuse alike.
     """
     try:
         rest = user_arguments(prog, args, hint)

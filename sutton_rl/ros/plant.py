@@ -254,7 +254,8 @@ class PlantNode(Node):
         safe_action = integer(
             "safe_action", defaults.safe_action, -1, n_actions - 1,
             "real-time mode: the action applied when no action arrived within action_timeout; -1 = the "
-            + (f"task's zero action ({zero})" if zero is not None else "task's zero action (this task has none: set it)"),
+            + (f"task's zero action ({zero})" if zero is not None
+               else "task's zero action (this task has none: set it)"),
             False,
         )
         max_steps = integer("max_steps", defaults.max_steps, 0, MAX_STEPS_LIMIT,

@@ -65,8 +65,8 @@ from sutton_rl_env.base import ResetNeeded
 
 def _spaces(observation_space: spaces.Box, n_actions: int) -> tuple[spaces.Box, spaces.Discrete]:
     if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
-        raise ValueError(f"observation_space = {observation_space!r} is not allowed; allowed: a 1-D gymnasium.spaces.Box "
-                         "(the contract's observation is a flat vector)")
+        raise ValueError(f"observation_space = {observation_space!r} is not allowed; allowed: a 1-D "
+                         "gymnasium.spaces.Box (the contract's observation is a flat vector)")
     if isinstance(n_actions, bool) or not isinstance(n_actions, (int, np.integer)) or n_actions < 1:
         raise ValueError(f"n_actions = {n_actions!r} is not allowed; allowed: an integer >= 1")
     box = spaces.Box(observation_space.low.astype(np.float64), observation_space.high.astype(np.float64),
@@ -236,15 +236,16 @@ class TopicVectorEnv(VectorEnv):
         names = [plant_namespace(ns) for ns in namespaces]
         dupes = sorted({n or "/" for n in names if names.count(n) > 1})
         if dupes:
-            raise ValueError(f"namespaces = {list(namespaces)!r} is not allowed: {', '.join(dupes)} given more than once "
-                             "(one plant per namespace)")
+            raise ValueError(f"namespaces = {list(namespaces)!r} is not allowed: {', '.join(dupes)} "
+                             "given more than once (one plant per namespace)")
         if isinstance(autoreset_mode, str):
             if autoreset_mode not in _AUTORESET_MODES:
                 raise ValueError(f"autoreset_mode = {autoreset_mode!r} is not allowed; allowed: one of "
                                  f"{sorted(_AUTORESET_MODES)} or a gymnasium.vector.AutoresetMode")
             autoreset_mode = _AUTORESET_MODES[autoreset_mode]
         elif not isinstance(autoreset_mode, AutoresetMode):
-            raise ValueError(f"autoreset_mode = {autoreset_mode!r} is not allowed; allowed: a gymnasium.vector.AutoresetMode")
+            raise ValueError(f"autoreset_mode = {autoreset_mode!r} is not allowed; "
+                             "allowed: a gymnasium.vector.AutoresetMode")
         self.autoreset_mode = autoreset_mode
         self.single_observation_space, self.single_action_space = _spaces(observation_space, n_actions)
         self.num_envs = len(names)
@@ -360,7 +361,8 @@ class TopicVectorEnv(VectorEnv):
                               "reset: call reset() first")
         mode = self.autoreset_mode
         if mode is AutoresetMode.DISABLED and self._autoreset.any():
-            raise ResetNeeded(f"autoreset is disabled and plants {[self.namespaces[i] for i in np.flatnonzero(self._autoreset)]} "
+            ended = [self.namespaces[i] for i in np.flatnonzero(self._autoreset)]
+            raise ResetNeeded(f"autoreset is disabled and plants {ended} "
                               "have ended: reset(options={'reset_mask': ...}) them first")
         n = self.num_envs
         if mode is AutoresetMode.NEXT_STEP and self._autoreset.any():
