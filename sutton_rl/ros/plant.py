@@ -147,12 +147,12 @@ class PlantNode(Node):
         self._sub_action = self.create_subscription(Int64MultiArray, "action", on_action,
                                                     ACTION_READER_QOS, raw=True)
         self._srv_reset = self.create_service(Trigger, "reset", self._on_reset)
-        self._clock = SimClock(self, self._config.clock_dt) if self._config.clock_dt > 0 else None
+        self._sim_clock = SimClock(self, self._config.clock_dt) if self._config.clock_dt > 0 else None
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         c = self._config
         timing = f"realtime at {c.rate_hz:g} Hz, action_timeout {c.action_timeout:g} s, " if realtime else "lockstep, "
-        if self._clock is not None:
+        if self._sim_clock is not None:
             timing += f"{c.clock_dt:g} s a step on {self.resolve_topic_name('clock')}, "
         self.get_logger().info(
             f"plant {self._describe()} ({timing}seed {c.seed}, safe_action {c.safe_action}, "
@@ -358,8 +358,8 @@ class PlantNode(Node):
         if self._timer is not None:
             # The first real-time step comes one full period after the start state.
             self._timer.reset()
-        if self._clock is not None:
-            self._clock.publish()  # the start state is stamped at the time the last trial ended
+        if self._sim_clock is not None:
+            self._sim_clock.publish()  # the start state is stamped at the time the last trial ended
         self._pub_state.publish(self._state_msg)
         response.success = True
         response.message = f"trial={k}"
@@ -389,8 +389,8 @@ class PlantNode(Node):
                 self._drop(reason, data)
             return
         core.advance(action)
-        if self._clock is not None:
-            self._clock.advance()  # the step's time goes out before its reply, so a sim-time reader stamps it so
+        if self._sim_clock is not None:
+            self._sim_clock.advance()  # the step's time goes out before its reply, so a sim-time reader stamps it so
         # Reward first, then state (docs/TOPICS.md, "One step, in order").
         self._pub_reward.publish(self._reward_msg)
         self._pub_state.publish(self._state_msg)

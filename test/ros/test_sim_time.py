@@ -77,7 +77,7 @@ def test_a_sim_time_recording_advances_by_clock_dt_a_step(ctx, tmp_path) -> None
             use_sim_time=True, config_file="mountain_car.yaml", seed=2, trials=trials))
         executor.add_node(learner)
         _spin_until(executor, lambda: learner.runs_done == 1)
-        sim_steps = plant._clock.steps
+        sim_steps = plant._sim_clock.steps
         # Every state (each step's and each start state) and each trial's summary and trajectory.
         _spin_until(executor, lambda: recorder.recording.messages_written >= sim_steps + 3 * trials)
         path = recorder.recording.paths[0]
