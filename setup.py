@@ -28,7 +28,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 # data_files paths must stay relative for wheels, so chdir to be sure.
 os.chdir(HERE)
 
-ROS_EXECUTABLES = ('learner', 'plant', 'plant_host', 'record', 'experiment_manager', 'demo', 'check_plant')
+ROS_EXECUTABLES = ('learner', 'plant', 'plant_host', 'record', 'experiment_manager', 'demo', 'check_plant', 'watch')
 
 
 def read_version():
@@ -76,7 +76,7 @@ setup(
     # The Gymnasium layer (sutton_rl_env.gym, the gymnasium_id plant) and sweeps on a Ray
     # cluster (sutton-rl sweep --ray, sutton_rl.sweep.ray_backend): optional; the core, the
     # plants, the nodes and local sweeps work without them.
-    # sutton-rl watch (sutton_rl.apps.watch): the Foxglove SDK, pinned (it speaks foxglove.sdk.v1).
+    # sutton-rl watch (sutton_rl.ros.watch): the Foxglove SDK, pinned (it speaks foxglove.sdk.v1).
     extras_require={'gym': ['gymnasium>=1,<2'], 'ray': ['ray[client]>=2.6,<3'], 'watch': ['foxglove-sdk==0.30.0']},
     zip_safe=True,
     entry_points={

@@ -64,6 +64,8 @@ COMMANDS: dict[str, Command] = {
                            'same as check-plant (the name of its ROS 2 executable)'),
     'record': Command('sutton_rl.ros.recorder', 'main',
                       'ROS 2 node: record topics and trials to MCAP (rosbag2 layout)'),
+    'watch': Command('sutton_rl.ros.watch', 'main',
+                     'ROS 2 node: serve pairs and a sweep live to Foxglove (needs pip install "sutton_rl[watch]")'),
     'analyze': Command('sutton_rl.apps.analyze', 'main',
                        'analyse recorded runs and plot learning curves'),
     'recover': Command('sutton_rl.apps.recover', 'main',

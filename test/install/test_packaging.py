@@ -30,7 +30,7 @@ from sutton_rl.apps import cli
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PACKAGE = 'sutton_rl'
-ROS_EXECUTABLES = ('learner', 'plant', 'plant_host', 'record', 'experiment_manager', 'demo', 'check_plant')
+ROS_EXECUTABLES = ('learner', 'plant', 'plant_host', 'record', 'experiment_manager', 'demo', 'check_plant', 'watch')
 BUILD_TIMEOUT = 300
 PYVER = f'python{sys.version_info.major}.{sys.version_info.minor}'
 

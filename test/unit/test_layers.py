@@ -35,6 +35,9 @@ ROS_MODULES = {"rclpy", "rcl_interfaces", "std_msgs", "std_srvs", "builtin_inter
 GYM_MODULES = {"gymnasium", "gym"}
 #: The Gymnasium layer's modules inside the plants' package: layer 2, above the plants.
 GYM_LAYER = ("sutton_rl_env.gym",)
+#: The Foxglove SDK (the ``watch`` extra): only ``sutton-rl watch``'s node imports it.
+FOXGLOVE_MODULES = {"foxglove"}
+FOXGLOVE_LAYER = ("sutton_rl.ros.watch",)
 
 
 def layer(module: str) -> int:
@@ -210,3 +213,20 @@ def test_a_module_is_at_most_700_lines(module: str) -> None:
     path = modules()[module]
     n = len(path.read_text(encoding="utf-8").splitlines())
     assert n <= MAX_MODULE_LINES, f"{path.relative_to(ROOT)}: {n} lines (at most {MAX_MODULE_LINES}): split it at a seam"
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_only_the_watch_node_imports_foxglove(module):
+    """The Foxglove SDK is an extra: the core, the plants and every other node work without it."""
+    if module in FOXGLOVE_LAYER:
+        return
+    path = MODULES[module]
+    bad = [f"{path.relative_to(ROOT)}:{line} imports {name}" for name, line in imports(path, module)
+           if name.split(".")[0] in FOXGLOVE_MODULES]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_watch_node_holds_the_foxglove_import():
+    """The rule above is not vacuous: sutton_rl.ros.watch does import foxglove."""
+    (watch,) = FOXGLOVE_LAYER
+    assert any(n.split(".")[0] == "foxglove" for n, _ in imports(MODULES[watch], watch))
