@@ -115,10 +115,14 @@ def main() -> int:
                     if mode == "with":
                         watch = start(CLI + ["watch", "--ros-args", "-p", f"port:={args.port}",
                                              "-p", "namespaces:=[/]"], out / f"watch{r}.log", env=penv, cwd=ROOT)
-                        time.sleep(4.0)
-                        client = FoxgloveClient(args.port)
-                        time.sleep(1.0)
-                        assert len(client.topics()) == 3, (client.topics(), client.errors)
+                        end = time.monotonic() + 60.0  # a loaded machine starts a process slowly
+                        while True:
+                            client = FoxgloveClient(args.port)
+                            time.sleep(1.0)
+                            if len(client.topics()) == 3:
+                                break
+                            client.close()
+                            assert time.monotonic() < end, (client.topics(), client.errors)
                     c0, s0, t0 = (cpu_s(watch.pid) if watch else 0.0), steps.count(), time.monotonic()
                     time.sleep(args.window)
                     c1, s1, t1 = (cpu_s(watch.pid) if watch else 0.0), steps.count(), time.monotonic()

@@ -15,7 +15,8 @@ journal without its lock, never changed.
 
 **Late viewers.**  The WebSocket has no latching: the node keeps the latest ``learning_curve``
 (the whole curve so far), ``value_image``, ``sweep_table`` and ``sweep_progress`` and logs them
-again when a client subscribes to their channel (the SDK's ``ServerListener.on_subscribe``).
+again when a client subscribes to their channel (the SDK's ``ServerListener.on_subscribe`` queues the channel; the node's thread sends, in
+order with the live messages).
 The SDK sends a message to every subscriber of its channel, so a viewer already subscribed
 gets that message twice; each of these messages is a whole state, not an increment, so
 nothing is counted twice.
@@ -32,8 +33,8 @@ one line naming that command.
 from __future__ import annotations
 
 import argparse
+import collections
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -71,6 +72,8 @@ DEFAULT_PORT = 8765  # Foxglove's
 DEFAULT_HOST = "127.0.0.1"
 #: Seconds between looks for new pairs on the graph (``namespaces`` empty).
 DISCOVERY_PERIOD = 1.0
+#: Seconds at most between a client's subscription and the latest message sent to it.
+RESEND_PERIOD = 0.05
 _MSG_CLASSES = {contract.FLOAT64_MULTI_ARRAY: Float64MultiArray, contract.INT64_MULTI_ARRAY: Int64MultiArray,
                 contract.IMAGE: Image}
 #: A pair's channels that are a whole state (kept and sent again to a late subscriber).
@@ -140,39 +143,39 @@ class _Relay:
         self.seen = 0
         self.sent = 0
         self._latest: bytes | None = None
-        self._lock = threading.Lock()
 
     def relay(self, raw: bytes) -> None:
         """A message of the topic: sent on (every ``every``-th), kept if latched."""
         self.seen += 1
         if (self.seen - 1) % self.every:
             return
-        with self._lock:  # on_subscribe (the server's thread) reads it
-            if self.latched:
-                self._latest = raw
-            self.channel.log(raw, log_time=time.time_ns())
+        if self.latched:
+            self._latest = raw
+        self.channel.log(raw, log_time=time.time_ns())
         self.sent += 1
 
     def resend(self) -> None:
         """Send the latest message again (a client subscribed)."""
-        with self._lock:
-            if self._latest is not None:
-                self.channel.log(self._latest, log_time=time.time_ns())
+        if self._latest is not None:
+            self.channel.log(self._latest, log_time=time.time_ns())
 
     def close(self) -> None:
         self.channel.close()
 
 
 class _Listener:
-    """The server's callbacks: a new subscription gets the channel's latest message."""
+    """The server's callbacks (its own thread): a new subscription is queued for the node's thread.
+
+    Nothing is logged from here: a callback that logged while the node's thread logs on the
+    same channel deadlocked (measured: a watch process that stopped relaying under load), and
+    one thread sending keeps each channel's messages in order (the latest stays the last).
+    """
 
     def __init__(self, node: WatchNode) -> None:
         self._node = node
 
     def on_subscribe(self, client: Any, channel: Any) -> None:
-        relay = self._node.relays.get(channel.topic)
-        if relay is not None:
-            relay.resend()
+        self._node.resend_queue.append(channel.topic)
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:
         return None
@@ -207,6 +210,10 @@ class WatchNode(Node):
         self._fg = fg
         self._fg_ctx = fg.Context()
         self.relays: dict[str, _Relay] = {}
+        #: Topics a client subscribed to (the server's thread appends, the node's thread sends).
+        self.resend_queue: collections.deque[str] = collections.deque()
+        # A timer, not a guard condition: rclpy's EventsExecutor has none.
+        self.create_timer(RESEND_PERIOD, self._resend)
         self.pairs: list[str] = []
         self._subs: list[Any] = []
         self._closed = False
@@ -239,6 +246,12 @@ class WatchNode(Node):
             f"serving on ws://{self.config.host}:{self.port} (Foxglove: Open connection, Foxglove WebSocket); "
             + (f"following {list(self.config.namespaces)}" if self.config.namespaces else "following every pair")
             + (f" and the sweep {self.config.sweep}" if self.config.sweep else ""))
+
+    def _resend(self) -> None:
+        while self.resend_queue:
+            relay = self.relays.get(self.resend_queue.popleft())
+            if relay is not None:
+                relay.resend()
 
     # -- pairs
 
