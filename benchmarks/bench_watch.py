@@ -107,6 +107,7 @@ def main() -> int:
                              "-p", "max_steps:=200", "-p", "snapshot_every:=10", "-p", "seed:=7"],
                       out / "learner.log", env=penv, cwd=ROOT)]
         steps = Steps(d.domain)
+        watch = None
         try:
             time.sleep(8.0)  # discovery, compilation, the first trials
             for r in range(args.rounds):
@@ -117,6 +118,7 @@ def main() -> int:
                                              "-p", "namespaces:=[/]"], out / f"watch{r}.log", env=penv, cwd=ROOT)
                         end = time.monotonic() + 60.0  # a loaded machine starts a process slowly
                         while True:
+                            assert watch.poll() is None, (out / f"watch{r}.log").read_text()
                             client = FoxgloveClient(args.port)
                             time.sleep(1.0)
                             if len(client.topics()) == 3:
@@ -135,10 +137,11 @@ def main() -> int:
                         line += f"; watch CPU {c1 - c0:.2f} s ({cpu_per_k[-1]:.2f} ms per 1,000 steps); client got {got}"
                         client.close()
                         stop_all([watch], grace=10.0)
+                        watch = None
                     print(line, flush=True)
         finally:
             steps.close()
-            stop_all(pair, grace=10.0)
+            stop_all(pair + ([watch] if watch is not None else []), grace=10.0)
     with_, without = statistics.median(rates["with"]), statistics.median(rates["without"])
     print(f"median: without watch {without:,.0f} steps/s, with watch {with_:,.0f} steps/s, "
           f"ratio {with_ / without:.3f} (target >= 0.9); watch CPU median {statistics.median(cpu_per_k):.2f} ms "
