@@ -166,9 +166,9 @@ class _Relay:
 class _Listener:
     """The server's callbacks (its own thread): a new subscription is queued for the node's thread.
 
-    Nothing is logged from here: a callback that logged while the node's thread logs on the
-    same channel deadlocked (measured: a watch process that stopped relaying under load), and
-    one thread sending keeps each channel's messages in order (the latest stays the last).
+    Nothing is logged from here: with one thread sending, each channel's messages stay in
+    order (a resend of the latest cannot overtake a newer live message, so the latest stays
+    the last), and no lock is shared between the SDK's thread and the node's.
     """
 
     def __init__(self, node: WatchNode) -> None:
