@@ -274,7 +274,8 @@ class WatchNode(Node):
             self.relays[fq] = relay
             self._subs.append(self.create_subscription(_MSG_CLASSES[t.type], fq, relay.relay,
                                                        qos.topic_profile(name), raw=True))
-        self.get_logger().info(f"following the pair {ns or '/'}")
+        self.get_logger().info(f"following the pair {ns or '/'} (its value_image changes with each weights message: "
+                               "every snapshot_every trials, or only at the run's end with the learner's default 0)")
 
     def _discover(self) -> None:
         """Follow every pair whose ``trial_summary`` appeared on the graph."""
