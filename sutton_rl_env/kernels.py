@@ -8,7 +8,8 @@ adding a plant means one new ``elif`` in each function below.
 
 Each call writes or advances ``state[:obs_dim]`` of the chosen plant; ``state`` may be
 longer (``MAX_OBS_DIM``), so a runner can keep one ``float64[n_runs, MAX_OBS_DIM]``
-array for any plant.
+array for any plant.  Both are ``inline="always"`` so that the runner's step loop has no call
+here (docs/BENCHMARKS.md); the branch on a constant task id is cheap.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ TASK_RANDOM_WALK = random_walk.TASK_ID
 TASK_CART_POLE = cart_pole.TASK_ID
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def plant_reset(task_id: int, state: np.ndarray, params: np.ndarray, rng: np.ndarray) -> None:
     """Write plant ``task_id``'s start state into ``state``, drawing from ``rng``'s start stream."""
     # The one place the plant branch lives (numba cannot dispatch on Python objects).
@@ -48,7 +49,7 @@ def plant_reset(task_id: int, state: np.ndarray, params: np.ndarray, rng: np.nda
         raise ValueError("plant_reset: unknown task_id (allowed: 0 .. 4)")
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def plant_step(task_id: int, state: np.ndarray, action: int, params: np.ndarray, rng: np.ndarray) -> tuple[float, bool]:
     """Advance plant ``task_id`` by ``action``; return ``(reward, terminated)``.
 

@@ -125,7 +125,7 @@ def reset(state: np.ndarray, params: np.ndarray, rng: np.ndarray) -> None:
         state[1] = -V_MAX + 2.0 * V_MAX * u2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # into the step loop, no call per step (docs/BENCHMARKS.md)
 def step(state: np.ndarray, action: int, params: np.ndarray, rng: np.ndarray) -> tuple[float, bool]:
     """Advance ``state`` (x, v) in place by one action; return ``(-1.0, x >= 0.5)``.
 

@@ -173,7 +173,7 @@ def reset(state: np.ndarray, params: np.ndarray, rng: np.ndarray) -> None:
     state[1] = y
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # into the step loop, no call per step (docs/BENCHMARKS.md)
 def step(state: np.ndarray, action: int, params: np.ndarray, rng: np.ndarray) -> tuple[float, bool]:
     """Advance ``state`` (x, y) in place; return ``(reward at the new state, goal)``.
 

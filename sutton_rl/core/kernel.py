@@ -58,6 +58,14 @@ finite unless a fold itself overflowed) and ends the trial; the caller (the runn
 code ``diverged`` (:data:`sutton_rl.contract.END_DIVERGED`).  Every path runs these same
 functions, so fast mode and the nodes reach the same verdict at the same step.
 
+Speed
+-----
+The functions of one step are ``inline="always"``: numba then compiles the whole step into
+the runner's trial loop (and into each node entry point) instead of calls that pass every
+array as a dozen scalars, which cost about half a step (docs/BENCHMARKS.md, "The step
+kernel's cost").  Inlining changes no arithmetic: float64, no fastmath, the same sums in
+the same order and the same random draws (test/unit/test_golden.py).
+
 Array layout of one run
 -----------------------
 ``tab``   float64[slots, 3]: stored weight, scaled trace z, mark; slot = tile * A + action.
@@ -158,7 +166,7 @@ def init_weights(tab: np.ndarray, prm: np.ndarray) -> None:
     tab[:, MARK] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def q_values(tab: np.ndarray, fs: np.ndarray, prm: np.ndarray, feats: np.ndarray, n_act: int, out: np.ndarray) -> None:
     """Q(s, b) for every action b, summed tiling by tiling (a fixed order, for determinism)."""
     d = fs[D]
@@ -174,7 +182,7 @@ def q_values(tab: np.ndarray, fs: np.ndarray, prm: np.ndarray, feats: np.ndarray
         out[b] *= scale
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _q(tab: np.ndarray, fs: np.ndarray, prm: np.ndarray, feats: np.ndarray, n_act: int, a: int) -> float:
     d = fs[D]
     beta = prm[BETA]
@@ -184,17 +192,69 @@ def _q(tab: np.ndarray, fs: np.ndarray, prm: np.ndarray, feats: np.ndarray, n_ac
     return q * prm[VSCALE]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def _q4(tab: np.ndarray, fs: np.ndarray, prm: np.ndarray, feats: np.ndarray, n_act: int):
+    """:func:`q_values` for at most 4 actions, in registers: the same sums in the same order."""
+    d = fs[D]
+    beta = prm[BETA]
+    q0 = q1 = q2 = q3 = 0.0
+    for k in range(feats.shape[0]):
+        base = feats[k] * n_act
+        q0 += _true_w(tab, d, beta, base)
+        if n_act > 1:
+            q1 += _true_w(tab, d, beta, base + 1)
+        if n_act > 2:
+            q2 += _true_w(tab, d, beta, base + 2)
+        if n_act > 3:
+            q3 += _true_w(tab, d, beta, base + 3)
+    scale = prm[VSCALE]
+    return q0 * scale, q1 * scale, q2 * scale, q3 * scale
+
+
+@njit(cache=True, inline="always")
+def _at(q0: float, q1: float, q2: float, q3: float, b: int) -> float:
+    if b == 0:
+        return q0
+    if b == 1:
+        return q1
+    if b == 2:
+        return q2
+    return q3
+
+
+@njit(cache=True, inline="always")
 def _choose(tab, fs, prm, rng, feats, n_act, greedy):
     """ε-greedy with ties broken at random; always exactly two uniform draws.
 
-    Returns (action, its Q value).  ``greedy`` forces ε = 0 (evaluation mode).
+    Returns (action, its Q value).  ``greedy`` forces ε = 0 (evaluation mode).  Up to 4
+    actions the values stay in registers (no array per decision: that allocation was a
+    twentieth of a step); the decision is the same as the general path's.
     """
     u_eps = uniform(rng, STREAM_AGENT)
     u_pick = uniform(rng, STREAM_AGENT)
+    eps = 0.0 if greedy else prm[EPS]
+    if n_act <= 4:
+        q0, q1, q2, q3 = _q4(tab, fs, prm, feats, n_act)
+        if u_eps < eps:
+            a = int(u_pick * n_act)
+            return a, _at(q0, q1, q2, q3, a)
+        best = q0
+        for b in range(1, n_act):
+            if _at(q0, q1, q2, q3, b) > best:
+                best = _at(q0, q1, q2, q3, b)
+        n_best = 0
+        for b in range(n_act):
+            if _at(q0, q1, q2, q3, b) == best:
+                n_best += 1
+        pick = int(u_pick * n_best)
+        for b in range(n_act):
+            if _at(q0, q1, q2, q3, b) == best:
+                if pick == 0:
+                    return b, best
+                pick -= 1
+        return n_act - 1, _at(q0, q1, q2, q3, n_act - 1)  # unreachable
     q = np.empty(n_act)
     q_values(tab, fs, prm, feats, n_act, q)
-    eps = 0.0 if greedy else prm[EPS]
     if u_eps < eps:
         a = int(u_pick * n_act)
         return a, q[a]
@@ -226,7 +286,7 @@ def _touch(lst: np.ndarray, flag: np.ndarray, ist: np.ndarray, s: int) -> None:
         ist[NT] += 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _decay(tab, lst, flag, fs, ist, prm):
     """Multiply every trace by λ: lazily through p, or by a rebase when p gets small."""
     lam = prm[LAM]
@@ -256,7 +316,7 @@ def _decay(tab, lst, flag, fs, ist, prm):
     fs[D] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _clear_traces(tab, lst, flag, fs, ist, prm):
     """Fold every touched weight and clear all traces (end of a trial)."""
     d = fs[D]
@@ -277,7 +337,7 @@ def _clear_traces(tab, lst, flag, fs, ist, prm):
 # ----------------------------------------------------------------------------- the step
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def begin_trial(tab, lst, flag, feat, fs, ist, prm, rng, ti, tf, hash_size, x, greedy):
     """Figure 1 step 2: F := features(s), a := ε-greedy(F), traces cleared; returns a."""
     _clear_traces(tab, lst, flag, fs, ist, prm)
@@ -293,7 +353,7 @@ def begin_trial(tab, lst, flag, feat, fs, ist, prm, rng, ti, tf, hash_size, x, g
     return a
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def decide(tab, lst, flag, feat, fs, ist, prm, rng, ti, tf, hash_size, x, terminal, greedy):
     """Figure 1 step 5: F' := features(s') and a' := ε-greedy(F'), unless s' is terminal.
 
@@ -339,7 +399,7 @@ def replay_decide(tab, lst, flag, feat, fs, ist, prm, feats, a, terminal):
     ist[PENDING] = 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def learn(tab, lst, flag, feat, fs, ist, prm, reward, ended):
     """Figure 1 steps 3 and 6 for the transition (s, a, r, s', a') that decide() saw.
 
@@ -387,6 +447,7 @@ def learn(tab, lst, flag, feat, fs, ist, prm, reward, ended):
         if ist[DIV] != 0 or not np.isfinite(d + delta * p):
             return _diverged(tab, lst, flag, fs, ist, prm, reward, delta)
         inv_p = 1.0 / p
+        nt = ist[NT]  # the touched count in a local: the compiler cannot keep ist[NT] across stores to tab
         for k in range(c):
             base = f[k] * n_act
             if kind == REPLACE:
@@ -395,7 +456,10 @@ def learn(tab, lst, flag, feat, fs, ist, prm, reward, ended):
                     if b == a:
                         _fold(tab, d, beta, s)
                         tab[s, Z] = inv_p
-                        _touch(lst, flag, ist, s)
+                        if flag[s] == 0:
+                            flag[s] = 1
+                            lst[nt] = s
+                            nt += 1
                     elif tab[s, Z] != 0.0:
                         _fold(tab, d, beta, s)
                         tab[s, Z] = 0.0
@@ -403,7 +467,11 @@ def learn(tab, lst, flag, feat, fs, ist, prm, reward, ended):
                 s = base + a
                 _fold(tab, d, beta, s)
                 tab[s, Z] += inv_p
-                _touch(lst, flag, ist, s)
+                if flag[s] == 0:
+                    flag[s] = 1
+                    lst[nt] = s
+                    nt += 1
+        ist[NT] = nt
         fs[D] += delta * p
     fs[RET] += reward
     ist[T] += 1
@@ -419,7 +487,7 @@ def learn(tab, lst, flag, feat, fs, ist, prm, reward, ended):
     return delta
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _diverged(tab, lst, flag, fs, ist, prm, reward, delta):
     """The end of :func:`learn` at a divergence: the step counts, its update is not applied."""
     ist[DIV] = 1

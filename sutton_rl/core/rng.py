@@ -59,7 +59,7 @@ def batch_stream_states(seeds: "np.typing.ArrayLike") -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def next_u64(states: np.ndarray, k: int) -> np.uint64:
     """Advance stream ``k`` of ``states`` (``uint64[:]``) and return 64 random bits."""
     x = states[k] + _GOLDEN
@@ -69,13 +69,13 @@ def next_u64(states: np.ndarray, k: int) -> np.uint64:
     return z ^ (z >> _S31)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def uniform(states: np.ndarray, k: int) -> float:
     """Draw a double uniformly from [0, 1) from stream ``k`` (53 random bits)."""
     return float(next_u64(states, k) >> _S11) * _INV53
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def normal(states: np.ndarray, k: int) -> float:
     """Draw one standard normal from stream ``k`` by Box–Muller (always two uniforms).
 

@@ -45,7 +45,7 @@ def _mix(h: np.uint64, v: np.uint64) -> np.uint64:
     return z ^ (z >> _S31)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def active_tiles(ti: np.ndarray, tf: np.ndarray, hash_size: int, x: np.ndarray, out: np.ndarray) -> None:
     """Write the c active tile indices of state ``x`` into ``out`` (one per tiling, in order).
 
@@ -54,24 +54,41 @@ def active_tiles(ti: np.ndarray, tf: np.ndarray, hash_size: int, x: np.ndarray, 
     """
     c = ti.shape[0]
     m = (ti.shape[1] - 2) // 3
-    for k in range(c):
-        nd = ti[k, 0]
-        idx = ti[k, 1]
-        h = np.uint64(k)
-        for j in range(nd):
-            d = ti[k, 2 + j]
-            n = ti[k, 2 + m + j]
-            q = int(np.floor((x[d] - tf[k, j]) * tf[k, m + j] + tf[k, 2 * m + j]))
-            if q < 0:
-                q = 0
-            elif q > n - 1:
-                q = n - 1
-            idx += q * ti[k, 2 + 2 * m + j]
-            h = _mix(h, np.uint64(q))
-        if hash_size > 0:
+    if hash_size > 0:
+        for k in range(c):
+            nd = ti[k, 0]
+            h = np.uint64(k)
+            for j in range(nd):
+                h = _mix(h, np.uint64(_grid(ti, tf, m, k, j, x)))
             out[k] = np.int64(h % np.uint64(hash_size))
-        else:
-            out[k] = idx
+    else:
+        # No mix (it was computed and discarded), and the usual 1- and 2-dimensional tilings
+        # written out so their dimensions overlap: features were a quarter of a step's cost
+        # (docs/BENCHMARKS.md). The sum is the same integer in any order.
+        s = 2 + 2 * m
+        for k in range(c):
+            nd = ti[k, 0]
+            if nd == 2:
+                out[k] = ti[k, 1] + _grid(ti, tf, m, k, 0, x) * ti[k, s] + _grid(ti, tf, m, k, 1, x) * ti[k, s + 1]
+            elif nd == 1:
+                out[k] = ti[k, 1] + _grid(ti, tf, m, k, 0, x) * ti[k, s]
+            else:
+                idx = ti[k, 1]
+                for j in range(nd):
+                    idx += _grid(ti, tf, m, k, j, x) * ti[k, s + j]
+                out[k] = idx
+
+
+@njit(cache=True, inline="always")
+def _grid(ti: np.ndarray, tf: np.ndarray, m: int, k: int, j: int, x: np.ndarray) -> int:
+    """Tiling ``k``'s grid coordinate along its ``j``-th dimension, clamped into the grid."""
+    n = ti[k, 2 + m + j]
+    q = int(np.floor((x[ti[k, 2 + j]] - tf[k, j]) * tf[k, m + j] + tf[k, 2 * m + j]))
+    if q < 0:
+        return 0
+    if q > n - 1:
+        return n - 1
+    return q
 
 
 @njit(cache=True)
