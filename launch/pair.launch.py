@@ -3,6 +3,7 @@
     ros2 launch sutton_rl pair.launch.py task:=mountain_car|puddle_world|acrobot
         [namespace:=pair1] [mode:=lockstep|realtime] [seed:=0] [variant:=NAME]
         [rate_hz:=5.0] [safe_action:=-1] [params_file:=FILE] [use_sim_time:=false] [clock_dt:=0.0]
+        [sigterm_timeout:=15]
 
 Both nodes get ``config_file`` = ``<share>/sutton_rl/config/<task>.yaml`` (``variant`` picks
 one of its variants, empty for none): the plant (``sutton_rl plant``) takes the task and its
@@ -43,6 +44,8 @@ ARGUMENTS = {
     'params_file': ('', 'ROS parameter file for both nodes; its values win over these arguments (empty: none)'),
     'use_sim_time': ('false', 'both nodes follow /clock (with clock_dt > 0: the pair\'s own clock)'),
     'clock_dt': ('0.0', 'lock-step plant: simulated seconds per step, published on <namespace>/clock (0: none)'),
+    'sigterm_timeout': ('15', "seconds from Ctrl-C to SIGTERM: over a node's own bounded end (12.5 s, see "
+                              "sutton_rl/ros/main.py), so a loaded machine's clean end is not cut short"),
 }
 
 
@@ -76,6 +79,7 @@ def _pair(context):
             'use_sim_time': sim_time,
         }, *files],
         remappings=clock,
+        sigterm_timeout=arg('sigterm_timeout'),
     )
     learner = Node(
         package='sutton_rl',
@@ -90,6 +94,7 @@ def _pair(context):
             'use_sim_time': sim_time,
         }, *files],
         remappings=clock,
+        sigterm_timeout=arg('sigterm_timeout'),
     )
     return [plant, learner]
 

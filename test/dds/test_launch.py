@@ -216,7 +216,8 @@ def test_path_joins_hold_only_strings_and_substitutions(name: str) -> None:
 def test_pair_launch_declares_the_documented_arguments_and_both_nodes() -> None:
     tree = _tree("pair.launch.py")
     arguments = next(n.value for n in tree.body if isinstance(n, ast.Assign) and n.targets[0].id == "ARGUMENTS")
-    assert {"task", "namespace", "mode", "seed", "variant", "params_file", "use_sim_time", "clock_dt"} <= set(
+    assert {"task", "namespace", "mode", "seed", "variant", "params_file", "use_sim_time", "clock_dt",
+            "sigterm_timeout"} <= set(
         ast.literal_eval(arguments))
     nodes = _calls(tree, "Node")
     assert sorted(ast.literal_eval(next(k.value for k in n.keywords if k.arg == "executable")) for n in nodes) == [
@@ -230,6 +231,8 @@ def test_pair_launch_declares_the_documented_arguments_and_both_nodes() -> None:
         assert ast.unparse(params.elts[-1]) == "*files", ast.unparse(n)
         assert "use_sim_time" in [ast.literal_eval(k) for k in params.elts[0].keys], ast.unparse(n)
         assert ast.unparse(keywords["remappings"]) == "clock", ast.unparse(n)  # /clock:=clock when clock_dt > 0
+        # Ctrl-C to SIGTERM over the nodes' own bounded end (launch's default 5 s cut it short under load).
+        assert ast.unparse(keywords["sigterm_timeout"]) == "arg('sigterm_timeout')", ast.unparse(n)
     source = ast.unparse(tree)
     assert "[('/clock', 'clock')] if clock_dt > 0 else []" in source
     assert "[params_file] if params_file else []" in source

@@ -139,10 +139,12 @@ def test_ros2_lifecycle_set_drives_a_managed_learner(tmp_path) -> None:
                     tmp_path / "learner.log", cwd=REPO_ROOT)
     try:
         def ros2(*args: str) -> str:
-            return subprocess.run(["ros2", *args], capture_output=True, text=True, timeout=60, check=True).stdout
+            # --no-daemon: no ros2 daemon is left behind (every process a test starts, it ends).
+            return subprocess.run(["ros2", *args, "--no-daemon"], capture_output=True, text=True, timeout=60,
+                                  check=True).stdout
 
         end = time.monotonic() + 30
-        while "unconfigured" not in (got := subprocess.run(["ros2", "lifecycle", "get", f"{ns}/learner"],
+        while "unconfigured" not in (got := subprocess.run(["ros2", "lifecycle", "get", f"{ns}/learner", "--no-daemon"],
                                                            capture_output=True, text=True, timeout=60).stdout):
             assert time.monotonic() < end, got + learner.output()
             time.sleep(0.5)
