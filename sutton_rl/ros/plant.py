@@ -147,13 +147,15 @@ class PlantNode(Node):
         self._sub_action = self.create_subscription(Int64MultiArray, "action", on_action,
                                                     ACTION_READER_QOS, raw=True)
         self._srv_reset = self.create_service(Trigger, "reset", self._on_reset)
-        self._sim_clock = SimClock(self, self._config.clock_dt) if self._config.clock_dt > 0 else None
+        # A plant of another config (the topic adapter's) makes no clock: it follows its robot's.
+        clock_dt = getattr(self._config, "clock_dt", 0.0)
+        self._sim_clock = SimClock(self, clock_dt) if clock_dt > 0 else None
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         c = self._config
         timing = f"realtime at {c.rate_hz:g} Hz, action_timeout {c.action_timeout:g} s, " if realtime else "lockstep, "
         if self._sim_clock is not None:
-            timing += f"{c.clock_dt:g} s a step on {self.resolve_topic_name('clock')}, "
+            timing += f"{clock_dt:g} s a step on {self.resolve_topic_name('clock')}, "
         self.get_logger().info(
             f"plant {self._describe()} ({timing}seed {c.seed}, safe_action {c.safe_action}, "
             f"max_steps {c.max_steps or 'none'}) serving {self.resolve_topic_name('reset')}"
