@@ -74,10 +74,10 @@ setup(
         'rosbags>=0.11',
     ],
     # The Gymnasium layer (sutton_rl_env.gym, the gymnasium_id plant) and sweeps on a Ray
-    # cluster (sutton-rl sweep --ray, sutton_rl.sweep.ray_backend): optional; the core, the
+    # cluster (sutton-rl sweep --ray / --submit: sutton_rl.sweep.ray_backend, ray_jobs): optional; the core, the
     # plants, the nodes and local sweeps work without them.
     # sutton-rl watch (sutton_rl.apps.watch): the Foxglove SDK, pinned (it speaks foxglove.sdk.v1).
-    extras_require={'gym': ['gymnasium>=1,<2'], 'ray': ['ray[client]>=2.6,<3'], 'watch': ['foxglove-sdk==0.30.0']},
+    extras_require={'gym': ['gymnasium>=1,<2'], 'ray': ['ray[default]>=2.10,<3'], 'watch': ['foxglove-sdk==0.30.0']},
     zip_safe=True,
     entry_points={
         'console_scripts': [

@@ -4,7 +4,8 @@ Usage::
 
     sutton-rl sweep config/sweep_figure6_mountain_car.yaml [--out DIR] [--threads N]
                     [--resume | --fresh] [--record | --no-record] [--mode fast|graph]
-                    [--ray [ADDRESS]] [--pairs N | --namespaces /a,/b | --discover] [--trial-timeout S]
+                    [--ray [ADDRESS] | --submit http://HEAD:8265] [--pairs N | --namespaces /a,/b | --discover]
+                    [--trial-timeout S]
                     [--plan] [--quiet] [--no-figures] [--ros-args ...]
 
     ros2 run sutton_rl experiment_manager --ros-args -p sweep:=sweep_small.yaml
@@ -29,9 +30,11 @@ The execution backend is chosen by ``--mode`` from :data:`BACKENDS`:
 
 * ``fast`` — the batched in-process runner; with ``--ray`` each batch is a Ray task running
   the same runner (:class:`sutton_rl.sweep.ray_backend.RayBackend`): ``--ray`` alone on a
-  Ray instance started on this machine, ``--ray auto`` / ``--ray HOST:PORT`` /
-  ``--ray ray://HOST:PORT`` on a Ray cluster (docs/SWEEPS.md, "Sweeps on a cluster");
-  recording included.  This command imports Ray only then, and rclpy only in graph mode;
+  Ray instance started on this machine, ``--ray auto`` / ``--ray HOST:PORT`` on a Ray
+  cluster this machine belongs to, and ``--submit http://HEAD:8265 --out /ABS/PATH`` from
+  anywhere else: the same command submitted as a Ray job that runs on the head
+  (:mod:`sutton_rl.sweep.ray_jobs`; docs/SWEEPS.md, "Sweeps on a cluster"); recording
+  included.  This command imports Ray only then, and rclpy only in graph mode;
 * ``graph`` — learner/plant node pairs over ROS topics
   (:class:`sutton_rl.ros.graph_backend.GraphBackend`): ``--pairs N`` starts N local pairs
   (namespaces ``/w0`` … ``/w{N-1}``, their logs in ``DIR/graph_logs/``), ``--namespaces
@@ -196,8 +199,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="graph mode: use the pairs found in the ROS domain (learners serving start_run)")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="fast mode on Ray (pip install \"sutton_rl[ray]\"): no ADDRESS or 'local' starts a Ray "
-                        "instance here (--threads: its CPUs); 'auto', HOST:PORT or ray://HOST:PORT uses a running "
-                        "cluster")
+                        "instance here (--threads: its CPUs); 'auto' or HOST:PORT uses a running cluster this "
+                        "machine belongs to")
+    p.add_argument("--submit", default=None, metavar="URL",
+                   help="submit the sweep as a Ray job to the head's job server, e.g. http://10.0.0.1:8265, and "
+                        "follow its logs (it runs there with --ray auto); needs --out /ABS/PATH on the head")
+    p.add_argument("--submitted-by", default=None, help=argparse.SUPPRESS)  # the submitter's versions (ray_jobs)
     p.add_argument("--trial-timeout", type=float, default=30.0,
                    help="graph mode: seconds without a trial summary (plus max_steps/200) before a pair is given up")
     r = p.add_mutually_exclusive_group()
@@ -277,12 +284,75 @@ def main(argv: list[str] | None = None) -> int:
     if args.file is None:
         parser.error("give a sweep file: sutton-rl sweep FILE (as a ROS node: ros2 run sutton_rl "
                      "experiment_manager --ros-args -p sweep:=FILE)")
+    if args.ray is not None:  # before anything: ray:// (Ray Client, retired) is refused pointing to --submit
+        from sutton_rl.sweep.ray_backend import check_address
+
+        try:
+            check_address(args.ray)
+        except ValueError as exc:
+            print(f"{PROG}: {exc}", file=sys.stderr)
+            return EXIT_USAGE
     try:
         sweep = load_sweep(resolve_config(args.file))
     except ConfigError as exc:
         print(f"{PROG}: {args.file}: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    return run_sweep(args, sweep)
+    refused = _check_submitter(args)
+    if refused:
+        print(f"{PROG}: {refused}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.submit is not None and not args.plan:
+        return _submit(args, sweep)
+    from sutton_rl.processes import Stopped, StopSignals
+
+    try:
+        with StopSignals():  # SIGTERM (ray job stop, kill) and SIGHUP end the sweep as Ctrl-C does: in order
+            return run_sweep(args, sweep)
+    except Stopped as exc:
+        print(f"{PROG}: stopped by {exc.name}: every completed batch is in the journal; the same command resumes "
+              "from there", file=sys.stderr)
+        return exc.exit_status
+
+
+def _check_submitter(args: argparse.Namespace) -> str | None:
+    """Why a submitted job's manager refuses to run: another sutton_rl submitted it (None: the same)."""
+    if args.submitted_by is None:
+        return None
+    from sutton_rl.sweep.ray_jobs import SUBMITTER
+
+    if args.submitted_by != SUBMITTER:
+        theirs = args.submitted_by.split("/", 1) + ["?"]
+        mine = SUBMITTER.split("/", 1)
+        return (f"the submitting machine runs sutton_rl {theirs[0]} (contract version {theirs[1]}); this head runs "
+                f"sutton_rl {mine[0]} (contract version {mine[1]}): install the same sutton_rl on every node and on "
+                "the submitting machine")
+    return None
+
+
+def _submit(args: argparse.Namespace, sweep: SweepConfig) -> int:
+    """``--submit URL``: the sweep as a Ray job on the head (:mod:`sutton_rl.sweep.ray_jobs`); its exit status."""
+    from sutton_rl.sweep import ray_jobs
+
+    clash = [opt for opt, given in (("--ray", args.ray is not None), ("--mode graph", args.mode != "fast"),
+                                    ("--threads", args.threads is not None), ("--pairs", args.pairs is not None),
+                                    ("--namespaces", bool(args.namespaces)), ("--discover", args.discover))
+             if given]
+    try:
+        if clash:
+            raise ValueError(f"{clash[0]} is not an option of --submit (the job runs fast mode on the whole cluster, "
+                             "--ray auto, with each node's CPUs)")
+        ray_jobs.check_submit(args.submit, args.out)
+    except ValueError as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    options = (["--fresh"] if args.fresh else []) + (["--quiet"] if args.quiet else []) \
+        + ({True: ["--record"], False: ["--no-record"]}.get(args.record, [])) \
+        + ([] if args.figures else ["--no-figures"]) + ([OVERRIDE] if args.allow_large else [])
+    try:
+        return ray_jobs.submit(args.submit, sweep.source or args.file, args.out, options)
+    except SweepError as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 def run_sweep(args: argparse.Namespace, sweep: SweepConfig,
@@ -477,7 +547,8 @@ class ManagerParams:
             try:
                 check_address(self.ray)
             except ValueError:
-                bad("ray", "empty (no Ray), local, auto, HOST:PORT or ray://HOST:PORT")
+                bad("ray", "empty (no Ray), local, auto or HOST:PORT (from outside the cluster: sutton-rl sweep "
+                         "FILE --submit http://HEAD:8265 --out /ABS/PATH)")
 
     def options(self, ros_args: Sequence[str]) -> argparse.Namespace:
         """The options :func:`build_parser` would have parsed for the same request."""
@@ -485,7 +556,8 @@ class ManagerParams:
             file=self.sweep, out=self.out or None, threads=self.threads or None, fresh=self.fresh, mode=self.mode,
             pairs=self.pairs or None, namespaces=self.namespaces or None, discover=self.discover,
             ray=self.ray or None, trial_timeout=self.trial_timeout, record=self.record, plan=self.plan,
-            quiet=self.quiet, figures=self.figures, allow_large=self.allow_large, ros_args=tuple(ros_args))
+            quiet=self.quiet, figures=self.figures, allow_large=self.allow_large, ros_args=tuple(ros_args),
+            submit=None, submitted_by=None)
 
 
 #: Parameter name -> description (types and defaults come from :class:`ManagerParams`;
@@ -502,8 +574,8 @@ PARAMETER_DOCS: dict[str, str] = {
     "pairs": "graph mode: start this many local plant/learner pairs /w0, /w1, ... (0: none)",
     "namespaces": "graph mode: comma-separated namespaces of running pairs, e.g. /hostA/p0,/hostB/p0",
     "discover": "graph mode: use the pairs found in the ROS domain",
-    "ray": "fast mode on Ray: local (a Ray instance started here), auto, HOST:PORT or ray://HOST:PORT "
-           "(a running cluster); empty: no Ray",
+    "ray": "fast mode on Ray: local (a Ray instance started here), auto or HOST:PORT (a running cluster this "
+           "machine belongs to); empty: no Ray",
     "trial_timeout": "graph mode: seconds without a trial summary (plus max_steps/200) before a pair is given up",
     "plan": "print the cells, runs, an upper bound of agent-steps, memory and MCAP bytes; run nothing",
     "allow_large": "run a sweep larger than the cell or run limit, the free memory or disk",

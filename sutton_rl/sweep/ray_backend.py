@@ -1,12 +1,14 @@
 """Fast mode on a Ray cluster: each batch of runs is one Ray task running the fast runner.
 
 ``sutton-rl sweep FILE --ray [ADDRESS]`` runs the sweep with :class:`RayBackend`: with no
-address (or ``local``) on a Ray instance it starts on this machine, with ``auto``,
-``HOST:PORT`` or ``ray://HOST:PORT`` on a cluster already running (``ray start --head`` on
-one machine, ``ray start --address=HEAD:6379`` on each of the others; the sweep is submitted
-from a machine of the cluster, or through Ray Client with ``ray://``).  Ray is an optional
-extra (``pip install "sutton_rl[ray]"``) and is imported only here, only when a
-:class:`RayBackend` is made, so fast mode and ``sutton-rl --help`` never import it.
+address (or ``local``) on a Ray instance it starts on this machine, with ``auto`` or
+``HOST:PORT`` on a cluster already running (``ray start --head`` on one machine, ``ray start
+--address=HEAD:6379`` on each of the others), from a machine of the cluster: from anywhere
+else the sweep is submitted as a Ray job (``--submit``, :mod:`sutton_rl.sweep.ray_jobs`), which
+runs this same command on the head.  Ray Client (``ray://``) is refused, pointing to
+``--submit``.  Ray is an optional extra (``pip install "sutton_rl[ray]"``) and is imported only
+here, only when a :class:`RayBackend` is made, so fast mode and ``sutton-rl --help`` never
+import it.  Ray's own log goes to a file (:func:`ray_log_path`), not the user's terminal.
 
 What runs where:
 
@@ -34,13 +36,10 @@ What runs where:
 
 Before anything runs, an address is checked: a ``HOST:PORT`` must accept a TCP connection
 within 5 s, and then a separate process (:data:`PROBE_CODE`) must connect to the cluster
-within :attr:`RayConfig.connect_timeout` seconds (:attr:`RayConfig.client_timeout` for a
-``ray://`` address), or it is killed: Ray itself keeps retrying an address where no cluster
-answers, for minutes.  A ``ray://`` connect that Ray Client's head refused, or that timed out
-after the head answered Ray Client's ping, is Ray Client's own set-up failing: it is tried
-again, :data:`CLIENT_CONNECTS` times in all.  Then every node of the cluster is asked for its
-sutton_rl and contract versions by a task pinned to it; a node that differs (or cannot
-import sutton_rl) is refused, naming both versions.
+within :attr:`RayConfig.connect_timeout` seconds, or it is killed: Ray itself keeps retrying
+an address where no cluster answers, for minutes.  Then every node of the cluster is asked
+for its sutton_rl and contract versions by a task pinned to it; a node that differs (or
+cannot import sutton_rl) is refused, naming both versions.
 """
 
 from __future__ import annotations
@@ -74,7 +73,9 @@ PART = PART_SUFFIX
 SCRATCH_PREFIX = "sutton_rl-ray-"
 
 _HOST = r"[A-Za-z0-9](?:[A-Za-z0-9.-]*[A-Za-z0-9])?|\[[0-9A-Fa-f:.]+\]"
-_ADDRESS = re.compile(rf"(?:ray://)?(?P<host>{_HOST}):(?P<port>[0-9]{{1,5}})")
+_ADDRESS = re.compile(rf"(?P<host>{_HOST}):(?P<port>[0-9]{{1,5}})")
+#: Ray Client's address form, retired: refused naming ``--submit``.
+CLIENT_SCHEME = "ray://"
 
 
 class RayUnavailable(SweepError):
@@ -83,12 +84,15 @@ class RayUnavailable(SweepError):
 
 def check_address(address: str) -> str:
     """``address`` if it is one :class:`RayConfig` takes; ``ValueError`` naming the forms allowed."""
+    if address.startswith(CLIENT_SCHEME):
+        raise ValueError(f"--ray {address}: Ray Client (ray://) is not supported; from outside the cluster submit "
+                         "the sweep as a Ray job: --submit http://HEAD:8265 --out /ABS/PATH (docs/SWEEPS.md)")
     m = _ADDRESS.fullmatch(address)
     if address in (LOCAL, "auto") or (m is not None and 0 < int(m.group("port")) < 65536):
         return address
     raise ValueError(f"--ray address {address!r} is not allowed; allowed: nothing or 'local' (a Ray instance on "
                      "this machine), 'auto' (the cluster this machine belongs to), HOST:PORT (a cluster's head, "
-                     "e.g. 10.0.0.1:6379) or ray://HOST:PORT (Ray Client)")
+                     "e.g. 10.0.0.1:6379, from a machine of the cluster)")
 
 
 @dataclass(frozen=True)
@@ -96,11 +100,9 @@ class RayConfig:
     """Where and how the Ray backend runs, validated once.
 
     ``address``: :data:`LOCAL` (start a Ray instance here, with ``cpus`` CPUs, default all),
-    ``auto``, ``HOST:PORT`` or ``ray://HOST:PORT`` (a cluster running already: its nodes'
-    CPUs are what their ``ray start --num-cpus`` gave, so ``cpus`` must be None).
-    ``connect_timeout``: seconds for an address to answer; ``client_timeout``: the same for a
-    Ray Client address (``ray://``), whose head starts a server process for each client
-    before it answers (measured here: over 20 s now and then on 2 idle cores); ``probe_timeout``: seconds for
+    ``auto`` or ``HOST:PORT`` (a cluster running already: its nodes' CPUs are what their
+    ``ray start --num-cpus`` gave, so ``cpus`` must be None).
+    ``connect_timeout``: seconds for an address to answer; ``probe_timeout``: seconds for
     every node to report its versions; ``max_retries``: how often Ray retries a task whose
     worker or node died; ``prefetch``: tasks in flight per CPU (one more waits while one
     runs, so a core never idles between tasks).
@@ -109,7 +111,6 @@ class RayConfig:
     address: str = LOCAL
     cpus: int | None = None
     connect_timeout: float = 20.0
-    client_timeout: float = 60.0
     probe_timeout: float = 180.0
     max_retries: int = 3
     prefetch: int = 2
@@ -124,7 +125,7 @@ class RayConfig:
                                  "CPUs of a local Ray instance only")
             if isinstance(self.cpus, bool) or not isinstance(self.cpus, int) or self.cpus < 1:
                 raise ValueError(f"cpus = {self.cpus!r} is not allowed; allowed: an integer >= 1, or none for all")
-        for name in ("connect_timeout", "client_timeout", "probe_timeout"):
+        for name in ("connect_timeout", "probe_timeout"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0 < v < 86400):
                 raise ValueError(f"{name} = {v!r} is not allowed; allowed: seconds > 0")
@@ -278,68 +279,34 @@ def version_problem(report: Mapping[str, Any]) -> str | None:
 
 # ============================================================================ the manager's side
 
-#: The line :data:`PROBE_CODE` prints once a ``ray://`` address has answered Ray Client's ping.
-CLIENT_ANSWERED = "ray client answered"
-
 #: Run in a child process by :meth:`RayBackend._probe_address`: connect, say so, leave.
-#:
-#: For a ``ray://`` address, when the head could not start the client's server, Ray Client
-#: gets the head's refusal at once but raises it only after its own teardown, which waits for
-#: the proxy to close both streams: its reconnect grace period, then that server's channel, up
-#: to the head's RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S (CI: a probe killed after 60 s).  So
-#: the probe says the refusal and leaves as it comes (Ray's ``Worker._server_init`` wrapped),
-#: and says when Ray Client's own ping was answered (``Worker.ping_server``: Ray's channel,
-#: with its TLS, token and proxy settings), so that a connect which hangs after that is told
-#: apart from an address where no Ray Client answers.  Either is left as it is where Ray has
-#: no such method.
-PROBE_CODE = f"""\
-import logging, os, sys
+PROBE_CODE = """\
+import logging, sys
 import ray
-if sys.argv[1].startswith("ray://"):
-    from ray.util.client import worker
-    server_init = getattr(worker.Worker, "_server_init", None)
-    ping_server = getattr(worker.Worker, "ping_server", None)
-    if server_init is not None:
-        def _server_init(self, *args, **kwargs):
-            try:
-                return server_init(self, *args, **kwargs)
-            except Exception as exc:
-                print(f"{{type(exc).__name__}}: {{exc}}", flush=True)
-                os._exit(1)
-        worker.Worker._server_init = _server_init
-    if ping_server is not None:
-        def _ping_server(self, *args, **kwargs):
-            answered = ping_server(self, *args, **kwargs)
-            if answered:
-                print({CLIENT_ANSWERED!r}, flush=True)
-            return answered
-        worker.Worker.ping_server = _ping_server
 ray.init(address=sys.argv[1], logging_level=logging.ERROR, log_to_driver=False)
 print("connected", flush=True)
 ray.shutdown()
 """
 
 
-#: Ray Client's own failures to set up the server process its head starts for each client
-#: (measured here: "Starting Ray client server failed" or "Initialization failure from server"
-#: for the first client within about 3 s of ``ray start``, 4 times of 4; also when two Ray heads
-#: on one machine served clients at once, since those per-client servers take their ports from
-#: one fixed range, 23000-23999).  Connecting again gets a fresh server, so a ``ray://``
-#: address is tried :data:`CLIENT_CONNECTS` times on these, :data:`CLIENT_RETRY_PAUSE_S` apart
-#: (two in a row failed with two test suites on 2 cores).
-CLIENT_SETUP_FAILURES = ("Starting Ray client server failed", "Initialization failure from server")
-CLIENT_CONNECTS = 3
-CLIENT_RETRY_PAUSE_S = 2.0
+#: The manager's Ray log (Ray's own lines, which do not go to the user's terminal): a new file
+#: ``sutton_rl-ray-<random>.log`` in the temporary directory, named in one line.
+RAY_LOG_PREFIX = "sutton_rl-ray-"
 
 
-class ClientSetupFailure(SweepError):
-    """A connect that failed in Ray Client's own set-up (:data:`CLIENT_SETUP_FAILURES`, read in Ray's whole message)."""
-
-
-def _connect_error(address: str, reason: str, whole: str) -> SweepError:
-    """The one-line refusal; a :class:`ClientSetupFailure` when ``whole`` (Ray's full text) says so."""
-    cls = ClientSetupFailure if any(m in whole for m in CLIENT_SETUP_FAILURES) else SweepError
-    return cls(f"ray: cannot connect to {address}: {reason}")
+def _log_ray_to_file() -> Path:
+    """Send the ``ray`` logger (what ``ray.init`` and the driver print) to a new temporary file; its path."""
+    fd, name = tempfile.mkstemp(prefix=RAY_LOG_PREFIX, suffix=".log")
+    os.close(fd)
+    handler = logging.FileHandler(name, encoding="utf-8")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    logger = logging.getLogger("ray")
+    for h in list(logger.handlers):
+        logger.removeHandler(h)
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    logger.propagate = False
+    return Path(name)
 
 
 def _last_error_line(text: str) -> str:
@@ -390,17 +357,9 @@ class RayBackend:
             raise RayUnavailable(f"--ray needs Ray, which is not installed here (Python module {exc.name}): "
                                  f"{EXTRA}") from None
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage report leaves the machine
-        connects = CLIENT_CONNECTS if config.address.startswith("ray://") else 1
-        for attempt in range(1, connects + 1):
-            try:
-                self._connect(ray)
-                break
-            except ClientSetupFailure as exc:
-                if attempt == connects:
-                    raise
-                self.log(f"{str(exc).removeprefix('ray: ')}; connecting again in {CLIENT_RETRY_PAUSE_S:g} s, "
-                         f"attempt {attempt + 1} of {connects} (Ray Client's head did not set this client up)")
-                time.sleep(CLIENT_RETRY_PAUSE_S)
+        self.log_file = _log_ray_to_file()
+        self.log(f"Ray's own log: {self.log_file}")
+        self._connect(ray)
         self._ray = ray
         try:
             self._task = ray.remote(max_retries=config.max_retries, num_cpus=1)(_run_task)
@@ -422,25 +381,24 @@ class RayBackend:
         config = self.config
         if config.address != LOCAL:
             self._probe_address()
+        # configure_logging=False: Ray keeps the file handler set up by _log_ray_to_file.
+        common = {"logging_level": logging.INFO, "log_to_driver": False, "configure_logging": False}
         try:
             if config.address == LOCAL:
-                ray.init(address="local", num_cpus=config.cpus, include_dashboard=False,
-                         logging_level=logging.WARNING, log_to_driver=False)
+                ray.init(address="local", num_cpus=config.cpus, include_dashboard=False, **common)
             else:
-                ray.init(address=config.address, logging_level=logging.WARNING, log_to_driver=False)
+                ray.init(address=config.address, **common)
         except Exception as exc:  # noqa: BLE001 - Ray raises many kinds; the user gets one line
             try:
-                ray.shutdown()  # what a failed connect left set up, before the next one
+                ray.shutdown()  # what a failed connect left set up
             except Exception:  # noqa: BLE001, S110 - nothing was connected: nothing to end
                 pass
-            # The line keeps Ray's last line; whether to connect again is read in all of it.
-            raise _connect_error(config.address, _one_line(exc), f"{type(exc).__name__}: {exc}") from None
+            raise SweepError(f"ray: cannot connect to {config.address}: {_one_line(exc)}") from None
 
     def _probe_address(self) -> None:
         from sutton_rl.processes import start
 
-        client = self.config.address.startswith("ray://")
-        t = self.config.client_timeout if client else self.config.connect_timeout
+        t = self.config.connect_timeout
         m = _ADDRESS.fullmatch(self.config.address)
         if m is not None:  # a host and port: is anything listening there? (Ray would retry for minutes)
             host, port = m.group("host").strip("[]"), int(m.group("port"))
@@ -454,19 +412,13 @@ class RayBackend:
         try:
             child.wait(timeout=t)
         except Exception:  # subprocess.TimeoutExpired: no answer in time (Ray would keep trying)
-            answered = CLIENT_ANSWERED in child.output().splitlines()
             child.stop(grace=0.0)
-            if answered:
-                # Ray Client's head answered and did not set the client up in time (a client's server
-                # that never came up, or a loaded head): a fresh connect gets a fresh server.
-                raise ClientSetupFailure(f"ray: cannot connect to {self.config.address}: its Ray Client server "
-                                         f"answered but did not set this client up within {t:g} s") from None
             raise SweepError(f"ray: no Ray cluster answered at {self.config.address} within {t:g} s; start one "
                              "('ray start --head') or give the head's address") from None
         out = child.output()
         child.stop(grace=0.0)
         if child.returncode != 0 or "connected" not in out.splitlines():
-            raise _connect_error(self.config.address, _last_error_line(out), out)
+            raise SweepError(f"ray: cannot connect to {self.config.address}: {_last_error_line(out)}")
 
     def _check_nodes(self) -> None:
         ray = self._ray

@@ -1,6 +1,7 @@
 """Fast mode on Ray gives local fast mode's results and recordings: a local instance, a killed
-manager, bad addresses, a node with other versions, and two nodes in network namespaces with
-one killed mid-sweep.
+manager, bad addresses, a node with other versions, and sweeps submitted as Ray jobs
+(``--submit``) to two nodes in network namespaces from a third: stopped with ``ray job stop``
+and resumed, and with a node killed mid-sweep.
 
 Every Ray process is started here (a local instance by the backend, ``ray start`` nodes by
 the tests through :mod:`sutton_rl.processes`) and ended by its PID; the network-namespace
@@ -30,8 +31,6 @@ from ray_cluster import (  # noqa: E402  (test/support)
     assert_same_records,
     cmdline,
     comm,
-    ensure_auth_token,
-    machine_lock,
     netns_unavailable,
     session_members,
     short_tmp,
@@ -223,133 +222,6 @@ def test_an_unreachable_address_is_refused_in_one_line_within_30_s(files, tmp_pa
     assert not out.exists()  # nothing journaled
 
 
-class _FakeClientHead:
-    """A gRPC server on 127.0.0.1 playing a Ray Client head (Ray 2.61's proxy, ray/util/client/server/proxier.py).
-
-    ``mode``: ``refuse``: the ping answered, then the data stream's init answered ``ok=False``
-    with the traceback of a client's server that exited at once, both streams then held open
-    (as the proxy holds them for its reconnect grace period and its channel timeout); ``slow``:
-    the ping answered, the init never (a head too loaded to set the client up);
-    ``not-ray-client``: a gRPC server without Ray Client's services (every call UNIMPLEMENTED).
-    """
-
-    def __init__(self, mode: str) -> None:
-        import threading
-        from concurrent import futures
-
-        import grpc
-
-        self.mode = mode
-        self.stopped = threading.Event()
-        self.inits = 0
-        self.pings = 0
-        self.server = grpc.server(futures.ThreadPoolExecutor(max_workers=16), handlers=[self])
-        self.port = self.server.add_insecure_port("127.0.0.1:0")
-        self.server.start()
-
-    def service(self, details):
-        import grpc
-        from ray.core.generated import ray_client_pb2 as pb
-
-        def ping(request, context):
-            self.pings += 1
-            return pb.ClusterInfoResponse(json="{}")
-
-        def data(requests, context):
-            for req in requests:
-                if req.WhichOneof("type") == "init":
-                    self.inits += 1
-                    if self.mode == "refuse":
-                        yield pb.DataResponse(req_id=req.req_id, init=pb.InitResponse(ok=False, msg=(
-                            "Traceback (most recent call last):\n  File \"proxier.py\", line 759, in Datapath\n"
-                            "RuntimeError: Starting Ray client server failed. See ray_client_server_23000.err for "
-                            "detailed logs.\n")))
-                    break
-            self.stopped.wait(120)
-
-        def hold(requests, context):
-            self.stopped.wait(120)
-            yield from ()
-
-        if self.mode == "not-ray-client":
-            return None  # grpc answers UNIMPLEMENTED
-        if details.method == "/ray.rpc.RayletDriver/ClusterInfo":
-            return grpc.unary_unary_rpc_method_handler(ping, pb.ClusterInfoRequest.FromString,
-                                                       pb.ClusterInfoResponse.SerializeToString)
-        if details.method == "/ray.rpc.RayletDataStreamer/Datapath":
-            return grpc.stream_stream_rpc_method_handler(data, pb.DataRequest.FromString,
-                                                         pb.DataResponse.SerializeToString)
-        if details.method == "/ray.rpc.RayletLogStreamer/Logstream":
-            return grpc.stream_stream_rpc_method_handler(hold)
-        return None
-
-    def close(self) -> None:
-        self.stopped.set()
-        self.server.stop(grace=None)
-
-
-def _connect_to(address: str, timeout: float) -> tuple[BaseException, list[str], float]:
-    """RayBackend made for ``address`` with ``client_timeout``: the refusal it raised, its lines, seconds taken."""
-    from sutton_rl.sweep import ray_backend
-    from sutton_rl.sweep.spec import SweepError
-
-    ensure_auth_token()  # a Ray Client connect without Ray's token raises AuthenticationError before any of this
-    said: list[str] = []
-    t0 = time.monotonic()
-    with pytest.raises(SweepError) as err:
-        ray_backend.RayBackend(ray_backend.RayConfig(address=address, client_timeout=timeout), log=said.append)
-    assert not ray.is_initialized()
-    assert "\n" not in str(err.value)
-    return err.value, said, time.monotonic() - t0
-
-
-def test_a_ray_client_head_that_refuses_the_set_up_is_connected_again_at_once():
-    """Ray Client raises the head's refusal only after its teardown, which waits for the head to
-    close both streams (CI: a probe killed after 60 s): the probe says it and leaves as it comes,
-    so the manager connects again within seconds."""
-    from sutton_rl.sweep import ray_backend
-
-    head = _FakeClientHead("refuse")
-    try:
-        err, said, took = _connect_to(f"ray://127.0.0.1:{head.port}", timeout=30.0)
-    finally:
-        head.close()
-    assert isinstance(err, ray_backend.ClientSetupFailure), err
-    assert "Starting Ray client server failed" in str(err), err
-    assert head.inits == ray_backend.CLIENT_CONNECTS
-    assert len(said) == ray_backend.CLIENT_CONNECTS - 1 and all("connecting again" in s for s in said), said
-    assert took < 30, took  # each connect ended on the refusal, none at the 30 s timeout
-
-
-@pytest.mark.parametrize("mode", ["slow", "not-ray-client", "not-grpc"])
-def test_a_ray_client_address_that_hangs_is_connected_again_only_if_ray_client_answered(mode):
-    """A ``ray://`` connect that times out after the head answered Ray Client's ping is Ray Client's
-    set-up failing: connected again, said in a line, then refused in one.  Where no Ray Client
-    answers (a gRPC server of something else, or no gRPC at all) it is refused at the first timeout."""
-    from sutton_rl.sweep import ray_backend
-
-    with socket.socket() as plain:
-        head = None if mode == "not-grpc" else _FakeClientHead(mode)
-        if head is None:
-            plain.bind(("127.0.0.1", 0))
-            plain.listen(16)  # accepts connections and never answers
-        port = plain.getsockname()[1] if head is None else head.port
-        try:
-            err, said, took = _connect_to(f"ray://127.0.0.1:{port}", timeout=5.0)
-        finally:
-            if head is not None:
-                head.close()
-    if mode == "slow":
-        assert isinstance(err, ray_backend.ClientSetupFailure), err
-        assert "its Ray Client server answered but did not set this client up within 5 s" in str(err)
-        assert len(said) == ray_backend.CLIENT_CONNECTS - 1 and all("connecting again" in s for s in said), said
-        assert head.inits == ray_backend.CLIENT_CONNECTS
-    else:
-        assert not isinstance(err, ray_backend.ClientSetupFailure), err
-        assert "no Ray cluster answered at ray://127.0.0.1" in str(err) and said == [], (err, said)
-    assert took < 60, took
-
-
 def _other_version(directory: Path) -> Path:
     """A copy of this sutton_rl that says it is version 0.0.0.other with contract version 99."""
     pkg = directory / "sutton_rl"
@@ -386,72 +258,34 @@ def test_a_node_with_another_version_is_refused_naming_both(files, tmp_path):
         shutil.rmtree(temp, ignore_errors=True)
 
 
-def test_a_ray_client_address_equals_local_fast_mode(files, fast, tmp_path):
-    """``--ray ray://HOST:PORT``: the sweep driven from outside the cluster through Ray Client.
-
-    Alone on the machine among this suite's sessions: each Ray head gives its clients'
-    servers ports from one fixed range (23000-23999), so two heads serving clients at once
-    can both pick a port; the loser's client was measured failing ("Initialization failure
-    from server").  The manager connects once more on that (tested in test/unit), but two
-    sessions stepping through the same ports at once can collide again.
-    """
-    with machine_lock("ray-client"):
-        _ray_client_sweep(files, fast, tmp_path)
-
-
-def _ray_client_sweep(files, fast, tmp_path) -> None:
-    port, client = _free_port(), _free_port()  # ephemeral ports: outside Ray's worker range 10002-19999
-    temp = short_tmp("srlc")
-    head = start_node(["--head", f"--port={port}", f"--ray-client-server-port={client}",
-                       f"--dashboard-agent-listen-port={_free_port()}", "--node-ip-address=127.0.0.1",
-                       "--num-cpus=2", "--include-dashboard=false", f"--temp-dir={temp}"], tmp_path / "head.log")
-    try:
-        # 'ray start' says it is up before its Ray Client server listens (measured: "Connection
-        # refused" on the client port now and then): wait for the port, as a user would.
-        end = time.monotonic() + 60
-        while True:
-            try:
-                socket.create_connection(("127.0.0.1", client), timeout=1.0).close()
-                break
-            except OSError:
-                assert time.monotonic() < end, f"no Ray Client server on port {client}: {head.output()[-2000:]}"
-                time.sleep(0.2)
-        out = tmp_path / "client"
-        # Ray's own client server fails to start the per-client server process it needs for the
-        # first client just after 'ray start' (measured here 4 times of 4, CI once): the manager
-        # connects again on that by itself (sweep/ray_backend.CLIENT_SETUP_FAILURES), at once.
-        res = subprocess.run([*CLI, str(files["tiny"]), "--ray", f"ray://127.0.0.1:{client}", "--out", str(out),
-                              "--quiet", "--no-figures"], env=ENV, cwd=tmp_path, capture_output=True, text=True,
-                             timeout=600)
-        if res.returncode != 0:  # the whole stderr and the head's Ray Client logs: a failure here is Ray's to explain
-            logs = sorted(temp.glob("session_*/logs/ray_client_server*"))
-            detail = "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-1500:]}" for p in logs)
-            raise AssertionError(f"exit {res.returncode}\n--- stderr\n{res.stderr[-3000:]}\n{detail}")
-        assert "16 runs run now" in res.stdout, res.stdout
-        _assert_equal_to_fast(out, fast["tiny"])
-    finally:
-        head.stop(grace=15.0, sig=signal.SIGTERM)
-        shutil.rmtree(temp, ignore_errors=True)
-
-
 # ----------------------------------------------------------------------------- two network stacks
+
+
+HEAD, WORK, USER = "10.213.0.1", "10.213.0.2", "10.213.0.3"
+JOBS = f"http://{HEAD}:8265"
+#: The head runs the job's entrypoint (``python -m sutton_rl.apps.cli ...``) with its PATH: this venv's first.
+HEAD_ENV = {"PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
+            "PYTHONPATH": ENV["PYTHONPATH"]}
 
 
 @pytest.fixture()
 def cluster(tmp_path):
-    """A Ray head (10.213.0.1) and worker node (10.213.0.2), each in its own network namespace."""
+    """A Ray head (its job server on 10.213.0.1:8265) and a worker node (10.213.0.2), each in its own network
+    namespace, and a third namespace (10.213.0.3) the sweeps are submitted from."""
     why = netns_unavailable()
     if why:
         pytest.skip(why)
     temps = [short_tmp("srlh"), short_tmp("srlw")]
     nodes = []
-    with Namespaces({"head": "10.213.0.1", "work": "10.213.0.2"}) as ns:
+    with Namespaces({"head": HEAD, "work": WORK, "user": USER}) as ns:
         try:
-            nodes.append(start_node(["--head", "--port=6379", "--node-ip-address=10.213.0.1", "--num-cpus=1",
-                                     "--include-dashboard=false", f"--temp-dir={temps[0]}"], tmp_path / "head.log",
-                                    prefix=ns.exec_prefix("head")))
-            nodes.append(start_node(["--address=10.213.0.1:6379", "--node-ip-address=10.213.0.2", "--num-cpus=1",
-                                     f"--temp-dir={temps[1]}"], tmp_path / "work.log", prefix=ns.exec_prefix("work")))
+            nodes.append(start_node(["--head", "--port=6379", f"--node-ip-address={HEAD}", "--num-cpus=1",
+                                     f"--dashboard-host={HEAD}", "--dashboard-port=8265", f"--temp-dir={temps[0]}"],
+                                    tmp_path / "head.log", prefix=ns.exec_prefix("head"), env=HEAD_ENV))
+            nodes.append(start_node([f"--address={HEAD}:6379", f"--node-ip-address={WORK}", "--num-cpus=1",
+                                     f"--temp-dir={temps[1]}"], tmp_path / "work.log", prefix=ns.exec_prefix("work"),
+                                    env=HEAD_ENV))
+            _wait_for_job_server(ns)
             yield ns
         finally:
             stop_all(nodes, grace=15.0, sig=signal.SIGTERM)  # what `ray start --block` ends on
@@ -465,44 +299,106 @@ def cluster(tmp_path):
                 _remove_orphans(Path("/dev/shm"))
 
 
-def _sweep_in(ns: Namespaces, f: Path, out: Path, log: Path):
-    return start([*ns.exec_prefix("head"), *CLI, str(f), "--ray", "10.213.0.1:6379", "--out", str(out), "--quiet",
+def _wait_for_job_server(ns: Namespaces, timeout: float = 120.0) -> None:
+    """Until the head's job server answers the submitting namespace (it comes up after 'ray start' says so)."""
+    code = f"from ray.job_submission import JobSubmissionClient as C; C({JOBS!r}).list_jobs()"
+    end = time.monotonic() + timeout
+    while True:
+        res = subprocess.run([*ns.exec_prefix("user"), sys.executable, "-c", code], env=ENV, capture_output=True,
+                             text=True, timeout=120)
+        if res.returncode == 0:
+            return
+        assert time.monotonic() < end, f"no job server at {JOBS}: {res.stderr[-2000:]}"
+        time.sleep(1.0)
+
+
+def _submit(ns: Namespaces, f: Path, out: Path, log: Path):
+    """``sutton-rl sweep F --submit JOBS --out OUT`` from the user's namespace (Ray's token: ~/.ray/auth_token)."""
+    return start([*ns.exec_prefix("user"), *CLI, str(f), "--submit", JOBS, "--out", str(out), "--quiet",
                   "--no-figures"], log, env=ENV, cwd=ROOT)
 
 
-def test_a_cluster_across_two_network_stacks_and_a_node_killed_mid_sweep(cluster, files, fast, tmp_path):
+def _job_id(child) -> str:
+    end = time.monotonic() + 120
+    while time.monotonic() < end:
+        m = re.search(r"submitted Ray job (\S+) to", child.output())
+        if m:
+            return m.group(1)
+        assert child.poll() is None, child.output()
+        time.sleep(0.05)
+    raise AssertionError(f"no job id: {child.output()}")
+
+
+def _journaled(out: Path) -> int:
+    return len(_journal(out)) if (out / JOURNAL_NAME).exists() else 0
+
+
+def test_sweeps_submitted_as_ray_jobs_across_three_network_stacks(cluster, files, fast, tmp_path):
+    from sutton_rl.folder_lock import FolderLock
+
     ns = cluster
-    # 1. Submitted from the head: both nodes run batches, the results are local fast mode's.
-    sweep = _sweep_in(ns, files["tiny"], tmp_path / "both", tmp_path / "both.log")
+    # 1. Submitted from a third namespace: both nodes run batches, the results are local fast mode's.
+    sub = _submit(ns, files["tiny"], tmp_path / "both", tmp_path / "both.log")
     try:
-        assert sweep.wait(timeout=600) == 0, sweep.output()
+        assert sub.wait(timeout=600) == 0, sub.output()
     finally:
-        sweep.stop()
-    per_node = dict(re.findall(r"(10\.213\.0\.\d) (\d+)", sweep.output()))
-    assert set(per_node) == {"10.213.0.1", "10.213.0.2"}, sweep.output()
+        sub.stop()
+    said = sub.output()
+    assert re.search(r"Ray job \S+: SUCCEEDED", said) and "16 runs run now" in said, said  # the job's log, followed
+    per_node = dict(re.findall(r"(10\.213\.0\.\d) (\d+)", said))
+    assert set(per_node) == {HEAD, WORK}, said
     _assert_equal_to_fast(tmp_path / "both", fast["tiny"])
 
-    # 2. The worker node's raylet is killed while it runs a task: Ray runs that task again on
-    #    the head, and the results are still local fast mode's, every run journaled once.
+    # 2. `ray job stop` mid-sweep (SIGTERM, SIGKILL 3 s later): the journal holds what completed, the folder's
+    #    lock is free, and the same submission resumes to local fast mode's results.
+    out = tmp_path / "stopped"
+    sub = _submit(ns, files["mid"], out, tmp_path / "stopped.log")
+    try:
+        job = _job_id(sub)
+        end = time.monotonic() + 600
+        while _journaled(out) < 8 and time.monotonic() < end and sub.poll() is None:
+            time.sleep(0.01)
+        assert sub.poll() is None and _journaled(out) < 64, sub.output()
+        res = subprocess.run([*ns.exec_prefix("user"), str(Path(sys.executable).with_name("ray")), "job", "stop",
+                              "--address", JOBS, job], env=ENV, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res
+        assert sub.wait(timeout=120) == 1, sub.output()
+    finally:
+        sub.stop()
+    assert re.search(r"Ray job \S+: STOPPED", sub.output()), sub.output()
+    stopped_at = _journaled(out)
+    assert 0 < stopped_at < 64, stopped_at
+    with FolderLock(out, "test"):  # released by the manager (or by the kernel when it was killed)
+        pass
+    sub = _submit(ns, files["mid"], out, tmp_path / "resumed.log")
+    try:
+        assert sub.wait(timeout=600) == 0, sub.output()
+    finally:
+        sub.stop()
+    assert f"{64 - stopped_at} runs run now, {stopped_at} from the journal" in sub.output(), sub.output()
+    _assert_equal_to_fast(out, fast["mid"])
+
+    # 3. The worker node's raylet is killed while it runs a task: Ray runs that task again on the
+    #    head, and the results are still local fast mode's, every run journaled once.
     out = tmp_path / "killed"
-    sweep = _sweep_in(ns, files["mid"], out, tmp_path / "killed.log")
+    sub = _submit(ns, files["mid"], out, tmp_path / "killed.log")
     killed_cell = None
     try:
         deadline = time.monotonic() + 600
-        while time.monotonic() < deadline and sweep.poll() is None and killed_cell is None:
+        while time.monotonic() < deadline and sub.poll() is None and killed_cell is None:
             tasks = [cmdline(p) for p in ns.pids("work") if cmdline(p).startswith("ray::sweep ")]
             if tasks:
                 raylet = [p for p in ns.pids("work") if comm(p) == "raylet"]
                 assert len(raylet) == 1, raylet
                 os.kill(raylet[0], signal.SIGKILL)
                 killed_cell = tasks[0].removeprefix("ray::sweep ").strip()
-                journaled = len(_journal(out)) if (out / JOURNAL_NAME).exists() else 0
+                journaled = _journaled(out)
             time.sleep(0.01)
-        assert killed_cell is not None, f"no task ran on the worker node: {sweep.output()}"
+        assert killed_cell is not None, f"no task ran on the worker node: {sub.output()}"
         assert journaled < 64, "the sweep was over before the node was killed"
-        assert sweep.wait(timeout=600) == 0, sweep.output()
+        assert sub.wait(timeout=600) == 0, sub.output()
     finally:
-        sweep.stop()
+        sub.stop()
     lines = _journal(out)
     assert len(lines) == 64 and len({(o.cell, o.run) for o in lines}) == 64
     assert killed_cell in {o.cell for o in lines}

@@ -68,16 +68,27 @@ def test_without_ray_the_option_is_refused_in_one_line_naming_the_extra(tiny, tm
 
 
 @pytest.mark.parametrize("argv, words", [
-    (["--ray", "nonsense"], ["'nonsense'", "HOST:PORT", "ray://HOST:PORT", "auto"]),
+    (["--ray", "nonsense"], ["'nonsense'", "HOST:PORT", "auto"]),
     (["--ray", "10.0.0.1:99999"], ["10.0.0.1:99999", "HOST:PORT"]),
-    (["--ray", "http://10.0.0.1:6379"], ["http://", "ray://HOST:PORT"]),
+    (["--ray", "http://10.0.0.1:6379"], ["http://", "HOST:PORT"]),
+    (["--ray", "ray://10.0.0.1:10001"], ["Ray Client (ray://) is not supported", "--submit http://HEAD:8265"]),
+    (["--submit", "http://10.0.0.1:8265", "--out", "runs/x"], ["absolute path on the head", "'runs/x'"]),
+    (["--submit", "http://10.0.0.1:8265"], ["absolute path on the head", "None"]),
+    (["--submit", "10.0.0.1:8265", "--out", "/nonexistent/x"], ["http://HEAD:8265"]),
+    (["--submit", "http://10.0.0.1:8265", "--out", "/nonexistent/x", "--ray", "auto"],
+     ["--ray is not an option of --submit"]),
+    (["--submit", "http://10.0.0.1:8265", "--out", "/nonexistent/x", "--threads", "2"],
+     ["--threads is not an option"]),
+    (["--submitted-by", "0.0.0.other/99"], ["submitting machine runs sutton_rl 0.0.0.other (contract version 99)",
+                                            f"this head runs sutton_rl {__version__}"]),
     (["--ray", "auto", "--threads", "2"], ["cpus = 2", "ray start --num-cpus", "local Ray instance"]),
     (["--ray", "--mode", "graph", "--pairs", "2"], ["--ray is an option of --mode fast"]),
     (["--ray", "--pairs", "2"], ["--mode graph"]),
 ])
 def test_bad_ray_options_are_refused_before_anything_runs(tiny, tmp_path, capsys, argv, words):
     out = tmp_path / "out"
-    assert experiment_manager.main([str(tiny), *argv, "--out", str(out), "--quiet"]) == 2
+    where = [] if "--submit" in argv else ["--out", str(out)]  # --submit's cases give their own --out
+    assert experiment_manager.main([str(tiny), *argv, *where, "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1, err
     for w in words:
@@ -91,10 +102,10 @@ def test_the_file_after_a_bare_ray_option_is_the_sweep_file(tiny, capsys):
 
 
 def test_addresses_and_config_fields():
-    for ok in ("local", "auto", "10.0.0.1:6379", "head.example:6379", "ray://10.0.0.1:10001", "[::1]:6379"):
+    for ok in ("local", "auto", "10.0.0.1:6379", "head.example:6379", "[::1]:6379"):
         assert check_address(ok) == ok
-    for bad in ("", "10.0.0.1", "10.0.0.1:0", ":6379", "ray://", "ray://:1", "-a:1", "a b:1"):
-        with pytest.raises(ValueError, match="allowed"):
+    for bad in ("", "10.0.0.1", "10.0.0.1:0", ":6379", "ray://10.0.0.1:10001", "ray://", "-a:1", "a b:1"):
+        with pytest.raises(ValueError, match="allowed|not supported; from outside the cluster submit"):
             check_address(bad)
     with pytest.raises(ValueError, match="cpus = 0"):
         RayConfig(cpus=0)
@@ -108,61 +119,46 @@ def test_addresses_and_config_fields():
 def test_the_node_parameter_is_checked_like_the_option():
     with pytest.raises(ValueError, match="parameter ray = 'x:y' .* allowed: empty"):
         experiment_manager.ManagerParams(sweep="s.yaml", ray="x:y")
+    with pytest.raises(ValueError, match="parameter ray = 'ray://h:1' .*--submit http://HEAD:8265"):
+        experiment_manager.ManagerParams(sweep="s.yaml", ray="ray://h:1")
     p = experiment_manager.ManagerParams(sweep="s.yaml", ray="10.0.0.1:6379")
     assert p.options(()).ray == "10.0.0.1:6379"
     assert experiment_manager.ManagerParams(sweep="s.yaml").options(()).ray is None
     assert "ray" in experiment_manager.PARAMETER_DOCS
 
 
-@pytest.mark.parametrize("address, failure, connects", [
-    ("ray://10.0.0.1:10001", "ConnectionAbortedError: Initialization failure from server:", 3),
-    ("ray://10.0.0.1:10001", "RuntimeError: Starting Ray client server failed. See ray_client_server_23000.err", 3),
-    ("ray://10.0.0.1:10001", "ConnectionRefusedError: nothing there", 1),  # not Ray Client's set-up: no retry
-    ("10.0.0.1:6379", "ConnectionAbortedError: Initialization failure from server:", 1),  # not Ray Client
-])
-def test_ray_clients_own_set_up_failure_is_connected_through_once_more(monkeypatch, address, failure, connects):
-    """A ray:// connect that fails in Ray Client's per-client server start is tried again (CLIENT_CONNECTS in
-    all), each retry said in a line."""
-    import types
-
-    monkeypatch.setattr(ray_backend, "CLIENT_RETRY_PAUSE_S", 0.0)
-    assert ray_backend.CLIENT_CONNECTS == 3
-
-    monkeypatch.setitem(sys.modules, "ray", types.ModuleType("ray"))
-    calls: list[int] = []
-
-    def connect(self, ray):
-        calls.append(1)
-        raise ray_backend._connect_error(address, failure, failure)
-
-    monkeypatch.setattr(ray_backend.RayBackend, "_connect", connect)
-    said: list[str] = []
-    with pytest.raises(SweepError, match="cannot connect to"):
-        ray_backend.RayBackend(RayConfig(address=address), log=said.append)
-    assert len(calls) == connects
-    assert len(said) == connects - 1
-    assert all("connecting again" in line and not line.startswith("ray: ") for line in said), said
+def test_a_ray_client_address_is_refused_in_one_line_naming_submit(tiny, tmp_path, capsys):
+    """Ray Client is retired: ``--ray ray://...`` is refused before anything runs, pointing to ``--submit``."""
+    out = tmp_path / "out"
+    assert experiment_manager.main([str(tiny), "--ray", "ray://10.0.0.1:10001", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--submit http://HEAD:8265 --out /ABS/PATH" in err, err
+    assert not out.exists()
 
 
-@pytest.mark.parametrize("text, retried", [
-    ("Initialization failure from server:\nthe server's own words, on a line of their own", True),
-    ("Initialization failure from server:\n", True),
-    ("some other failure\nRuntimeError: Starting Ray client server failed. See ray_client_server_23000.err", True),
-    ("Connection refused", False),
-])
-def test_a_client_set_up_failure_is_known_by_rays_whole_message(monkeypatch, text, retried):
-    """ray.init's message is cut to its last line for the user; the retry decision reads all of it."""
-    import types
+def test_a_submitted_job_carries_the_sweep_and_its_relative_experiment_files(tmp_path):
+    """The job's working folder holds the sweep file and the experiment files it names relatively, in their
+    layout; the entrypoint runs the manager on the head with --ray auto and the submitter's versions."""
+    from sutton_rl.sweep import ray_jobs
 
-    def init(**_):
-        raise ConnectionAbortedError(text)
-
-    fake = types.SimpleNamespace(init=init, shutdown=lambda: None)
-    backend = types.SimpleNamespace(config=RayConfig(address="ray://10.0.0.1:10001"), _probe_address=lambda: None)
-    with pytest.raises(SweepError, match="^ray: cannot connect to ray://10.0.0.1:10001: ConnectionAbortedError") as err:
-        ray_backend.RayBackend._connect(backend, fake)
-    assert isinstance(err.value, ray_backend.ClientSetupFailure) is retried
-    assert "\n" not in str(err.value)
+    src = tmp_path / "src"
+    (src / "sweeps").mkdir(parents=True)
+    (src / "exp").mkdir()
+    (src / "exp" / "mc.yaml").write_bytes((ROOT / "config" / "mountain_car.yaml").read_bytes())
+    data = dict(TINY, tasks=[{"experiment": "../exp/mc.yaml", "variant": "figure6"},
+                             {"experiment": str(ROOT / "config" / "puddle_world.yaml"), "variant": "figure6"}])
+    (src / "sweeps" / "s.yaml").write_text(yaml.safe_dump(data))
+    into = tmp_path / "job"
+    into.mkdir()
+    rel = ray_jobs.working_dir(src / "sweeps" / "s.yaml", into)
+    assert rel == "sweeps/s.yaml"
+    assert sorted(str(p.relative_to(into)) for p in into.rglob("*.yaml")) == ["exp/mc.yaml", "sweeps/s.yaml"]
+    assert plan(load_sweep(into / rel)) == plan(load_sweep(src / "sweeps" / "s.yaml"))  # the same cells, seeds
+    cmd = ray_jobs.entrypoint(rel, "/data/out dir", ["--quiet"])
+    assert cmd == ("python -m sutton_rl.apps.cli sweep sweeps/s.yaml --out '/data/out dir' --ray auto "
+                   f"--submitted-by {__version__}/{contract.CONTRACT_VERSION} --quiet")
+    with pytest.raises(ValueError, match="absolute path"):
+        ray_jobs.check_submit("http://h:8265", "out")
 
 
 def test_a_node_with_other_versions_is_named_with_both():
