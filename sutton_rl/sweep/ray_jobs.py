@@ -91,7 +91,8 @@ def submit(address: str, sweep_file: str | Path, out: str, options: Sequence[str
     except ModuleNotFoundError as exc:
         raise SweepError(f"--submit needs Ray's job client, which is not installed here (Python module {exc.name}): "
                          f"{EXTRA}") from None
-    logging.getLogger("ray").setLevel(logging.WARNING)  # Ray's upload notes are not the user's business
+    for name in ("ray", *(n for n in logging.root.manager.loggerDict if n.startswith("ray."))):
+        logging.getLogger(name).setLevel(logging.WARNING)  # Ray's notes on uploads and sockets: not the user's
     with tempfile.TemporaryDirectory(prefix="sutton_rl-job-") as tmp:
         rel = working_dir(Path(sweep_file), Path(tmp))
         command = entrypoint(rel, out, options)

@@ -52,6 +52,9 @@ TINY = {"name": "tiny", "tasks": [{"experiment": MC, "variant": "figure6"}], "tr
         "seed": 1996, "batch_runs": 8}
 #: Long enough to be killed in the middle: 8 cells of 8 runs of 20 trials.
 MID = dict(TINY, name="mid", alphas=[0.3, 0.5, 0.7, 0.9, 1.1, 1.3, 1.5, 1.7], runs=8, trials=20)
+#: Long enough for `ray job stop` (a CLI that takes seconds to start) to come mid-sweep: 16 cells of 8 runs
+#: of 40 trials (MID ran in 6.4 s as a job: over before the stop).
+LONG = dict(MID, name="long", alphas=[round(0.2 + 0.1 * k, 1) for k in range(16)], trials=40)
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
            RAY_USAGE_STATS_ENABLED="0")
 CLI = [sys.executable, "-m", "sutton_rl.apps.cli", "sweep"]
@@ -67,7 +70,7 @@ def _file(directory: Path, data: dict) -> Path:
 @pytest.fixture(scope="module")
 def files(tmp_path_factory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("sweeps")
-    return {"tiny": _file(d, TINY), "mid": _file(d, MID)}
+    return {"tiny": _file(d, TINY), "mid": _file(d, MID), "long": _file(d, LONG)}
 
 
 @pytest.fixture(scope="module")
@@ -110,6 +113,10 @@ def test_local_ray_instance_equals_local_fast_mode(files, fast, tmp_path, capsys
     cap = capsys.readouterr()
     assert "16 runs run now" in cap.out and re.search(r"ray: batches per node: \S+ 4\b", cap.out), cap.out
     assert "tiny on ray (1 node, 2 CPUs): 16/16 runs" in cap.err, cap.err
+    # Ray's own lines go to a file, named in one line; none reaches the terminal.
+    log = re.search(r"ray: Ray's own log: (\S+)", cap.err)
+    assert log and Path(log.group(1)).is_file(), cap.err
+    assert "Started a local Ray instance" not in cap.out + cap.err and " INFO " not in cap.out + cap.err, cap
     assert not ray.is_initialized()  # the backend left: the local instance is gone
     _assert_equal_to_fast(out, fast["tiny"])
 
@@ -352,13 +359,13 @@ def test_sweeps_submitted_as_ray_jobs_across_three_network_stacks(cluster, files
     # 2. `ray job stop` mid-sweep (SIGTERM, SIGKILL 3 s later): the journal holds what completed, the folder's
     #    lock is free, and the same submission resumes to local fast mode's results.
     out = tmp_path / "stopped"
-    sub = _submit(ns, files["mid"], out, tmp_path / "stopped.log")
+    sub = _submit(ns, files["long"], out, tmp_path / "stopped.log")
     try:
         job = _job_id(sub)
         end = time.monotonic() + 600
         while _journaled(out) < 8 and time.monotonic() < end and sub.poll() is None:
             time.sleep(0.01)
-        assert sub.poll() is None and _journaled(out) < 64, sub.output()
+        assert sub.poll() is None and _journaled(out) < 128, sub.output()
         res = subprocess.run([*ns.exec_prefix("user"), str(Path(sys.executable).with_name("ray")), "job", "stop",
                               "--address", JOBS, job], env=ENV, capture_output=True, text=True, timeout=120)
         assert res.returncode == 0, res
@@ -367,16 +374,16 @@ def test_sweeps_submitted_as_ray_jobs_across_three_network_stacks(cluster, files
         sub.stop()
     assert re.search(r"Ray job \S+: STOPPED", sub.output()), sub.output()
     stopped_at = _journaled(out)
-    assert 0 < stopped_at < 64, stopped_at
+    assert 0 < stopped_at < 128, stopped_at
     with FolderLock(out, "test"):  # released by the manager (or by the kernel when it was killed)
         pass
-    sub = _submit(ns, files["mid"], out, tmp_path / "resumed.log")
+    sub = _submit(ns, files["long"], out, tmp_path / "resumed.log")
     try:
         assert sub.wait(timeout=600) == 0, sub.output()
     finally:
         sub.stop()
-    assert f"{64 - stopped_at} runs run now, {stopped_at} from the journal" in sub.output(), sub.output()
-    _assert_equal_to_fast(out, fast["mid"])
+    assert f"{128 - stopped_at} runs run now, {stopped_at} from the journal" in sub.output(), sub.output()
+    _assert_equal_to_fast(out, fast["long"])
 
     # 3. The worker node's raylet is killed while it runs a task: Ray runs that task again on the
     #    head, and the results are still local fast mode's, every run journaled once.
