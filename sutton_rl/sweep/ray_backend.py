@@ -309,6 +309,26 @@ def _log_ray_to_file() -> Path:
     return Path(name)
 
 
+def _reclaim_stop_signals() -> None:
+    """Put the program's own SIGTERM/SIGINT handlers back over those ``ray.init`` installed in C.
+
+    Ray's driver installs a failure handler for SIGTERM that prints a stack and ends the
+    process at once (measured: ``ray job stop`` killed the manager with ``*** SIGTERM received
+    ***``), so the program's own stop (:class:`sutton_rl.processes.StopSignals`: Ray left and
+    the lock released in order) never ran.  Python still holds its handler: installing it
+    again puts it in front.  Nothing happens outside the main thread or without a Python handler.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        handler = signal.getsignal(sig)
+        if callable(handler):
+            signal.signal(sig, handler)
+
+
 def _last_error_line(text: str) -> str:
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     errors = [ln for ln in lines if re.match(r"[A-Za-z_.]*(Error|Exception)\b", ln)]
@@ -360,6 +380,7 @@ class RayBackend:
         self.log_file = _log_ray_to_file()
         self.log(f"Ray's own log: {self.log_file}")
         self._connect(ray)
+        _reclaim_stop_signals()
         self._ray = ray
         try:
             self._task = ray.remote(max_retries=config.max_retries, num_cpus=1)(_run_task)

@@ -373,6 +373,8 @@ def test_sweeps_submitted_as_ray_jobs_across_three_network_stacks(cluster, files
     finally:
         sub.stop()
     assert re.search(r"Ray job \S+: STOPPED", sub.output()), sub.output()
+    # The manager's own stop ran, not the handler ray.init installs (it printed "*** SIGTERM received" and died).
+    assert "SIGTERM received" not in sub.output(), sub.output()
     stopped_at = _journaled(out)
     assert 0 < stopped_at < 128, stopped_at
     with FolderLock(out, "test"):  # released by the manager (or by the kernel when it was killed)

@@ -11,8 +11,7 @@
   :func:`ensure_auth_token`); stop it with SIGTERM (``child.stop(sig=signal.SIGTERM)``),
   on which it ends its Ray processes (it ignores SIGINT).
 * :func:`machine_lock` keeps the test sessions of this machine from using one machine-wide
-  resource at once (Ray Client's per-client server ports, 23000-23999, are one range for
-  every Ray head on the machine).
+  resource at once (Ray's token file, ``~/.ray/auth_token``).
 * :func:`trial_records` reads a recording directory back at trial level (what must equal
   between two ways of running a sweep): per cell, the trial summaries, trajectories,
   weight snapshots and run records less when and from which commit they were written.
@@ -37,12 +36,8 @@ import numpy as np
 from sutton_rl.processes import Child, start
 
 RAY = Path(sys.executable).with_name("ray")
-#: What a Ray process gets in its environment here: no usage report, no proxy for gRPC.
-#: The heads' environment.  A Ray Client head gives each client's server process 30 s to
-#: come up (RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S, ray/util/client/server/proxier.py);
-#: with two suites on 2 cores it took longer twice in a row, and both connects failed with
-#: "Starting Ray client server failed" (a concurrent pair, stop 10).
-RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S": "180"}
+#: What a Ray process gets in its environment here: no usage report.
+RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0"}
 
 
 def netns_unavailable() -> str | None:
@@ -191,8 +186,7 @@ def ensure_auth_token() -> str | None:
 
     Ray 2.61 has token authentication on by default: ``ray start`` refuses to start without
     a token ("Token authentication is enabled but no authentication token was found"), and a
-    Ray Client connect without one raises ``AuthenticationError``, while a bare ``ray.init()``
-    makes one.  So on a fresh machine a head started before any local Ray instance did not
+    job client without one is refused, while a bare ``ray.init()`` makes one.  So on a fresh machine a head started before any local Ray instance did not
     come up (measured: a head started here by hand).  The token is shared by every node here,
     the heads in network namespaces included (one file system); it is made under a machine
     lock, so two test sessions do not both write it.  Returns what the command said if it
