@@ -384,15 +384,15 @@ def run_sweep(args: argparse.Namespace, sweep: SweepConfig,
         try:
             status = _run_locked(args, sweep, cells, out, record, recordings, lock, on_batch)
             if status == EXIT_USAGE and new_folder:  # refused before anything ran: leave no folder behind
-                with contextlib.suppress(OSError):
-                    lock.path.unlink()
-                    out.rmdir()
+                _remove_new_folder(lock, out)
             return status
         except WriteFailed as exc:  # a full disk, a quota: one line, the journal keeps what completed
             print(f"{PROG}: {exc}", file=sys.stderr)
             return EXIT_WRITE
         except SweepError as exc:
             print(f"{PROG}: {exc}", file=sys.stderr)
+            if new_folder:  # e.g. a Ray cluster refused before anything ran: an empty folder is not left behind
+                _remove_new_folder(lock, out)
             return EXIT_FAILED
         except OSError as exc:  # e.g. a recording that could not be written
             from sutton_rl.files import describe_failure
@@ -400,6 +400,14 @@ def run_sweep(args: argparse.Namespace, sweep: SweepConfig,
             where = getattr(exc, "filename", None) or out
             print(f"{PROG}: {describe_failure(where, 'the sweep output', exc)}", file=sys.stderr)
             return EXIT_WRITE
+
+
+def _remove_new_folder(lock: FolderLock, out: Path) -> None:
+    """Remove the folder this run made, if only its lock file is in it (nothing ran)."""
+    with contextlib.suppress(OSError):
+        if [p.name for p in out.iterdir()] == [lock.path.name]:
+            lock.path.unlink()
+            out.rmdir()
 
 
 def _print_plan(sweep: SweepConfig, size: Any, too_large: str | None) -> int:

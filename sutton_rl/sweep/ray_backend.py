@@ -8,7 +8,7 @@ else the sweep is submitted as a Ray job (``--submit``, :mod:`sutton_rl.sweep.ra
 runs this same command on the head.  Ray Client (``ray://``) is refused, pointing to
 ``--submit``.  Ray is an optional extra (``pip install "sutton_rl[ray]"``) and is imported only
 here, only when a :class:`RayBackend` is made, so fast mode and ``sutton-rl --help`` never
-import it.  Ray's own log goes to a file (:func:`ray_log_path`), not the user's terminal.
+import it.  Ray's own log goes to a file (:func:`_log_ray_to_file`), not the user's terminal.
 
 What runs where:
 
@@ -378,7 +378,6 @@ class RayBackend:
                                  f"{EXTRA}") from None
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage report leaves the machine
         self.log_file = _log_ray_to_file()
-        self.log(f"Ray's own log: {self.log_file}")
         self._connect(ray)
         _reclaim_stop_signals()
         self._ray = ray
@@ -387,7 +386,7 @@ class RayBackend:
             self._check_nodes()
             where = "a Ray instance on this machine" if config.address == LOCAL else f"the Ray cluster at {config.address}"
             self.log(f"{where}{self.progress_note.removeprefix(' on ray')}: sutton_rl {__version__} "
-                     f"(contract version {contract.CONTRACT_VERSION}) on every node")
+                     f"(contract version {contract.CONTRACT_VERSION}) on every node; Ray's own log: {self.log_file}")
             if self.recordings is not None and self.recordings.is_dir():
                 for part in self.recordings.glob("*" + PART):
                     part.unlink()  # a manager killed while writing a file: the cell is redone

@@ -114,7 +114,7 @@ def test_local_ray_instance_equals_local_fast_mode(files, fast, tmp_path, capsys
     assert "16 runs run now" in cap.out and re.search(r"ray: batches per node: \S+ 4\b", cap.out), cap.out
     assert "tiny on ray (1 node, 2 CPUs): 16/16 runs" in cap.err, cap.err
     # Ray's own lines go to a file, named in one line; none reaches the terminal.
-    log = re.search(r"ray: Ray's own log: (\S+)", cap.err)
+    log = re.search(r"on every node; Ray's own log: (\S+)", cap.err)
     assert log and Path(log.group(1)).is_file(), cap.err
     assert "Started a local Ray instance" not in cap.out + cap.err and " INFO " not in cap.out + cap.err, cap
     assert not ray.is_initialized()  # the backend left: the local instance is gone
