@@ -4,6 +4,12 @@
 #   make demo        set up .venv, then run `sutton-rl demo` (extra args: ARGS=...)
 #   make test        set up .venv, then ruff + pytest (extra args: PYTEST_ARGS=...)
 #   make test-fast   ruff + every test but the multi-process DDS and Ray cluster ones (test/dds, test/cluster)
+#                    and the slow ones below, on 2 cores (pytest-xdist; FAST_JOBS=N, 0: in one process)
+#                    slow (make test runs them; seconds of waiting or compiling each):
+#                      test/unit/test_compile_cache.py::test_an_edited_kernel_function_reaches_the_runner
+#                      test/unit/test_parent_death.py::test_a_child_started_to_die_with_its_parent_ends_when_the_parent_is_killed[False]
+#                      test/ros/test_lifecycle.py::test_a_teardown_that_hangs_ends_with_every_stack_and_status_1
+#                      test/ros/test_lifecycle.py::test_unbounded_without_a_timeout
 #   make colcon      colcon build of this package into build/ install/ log/
 #   make bench       run benchmarks/*.py
 #   make stress      fault-injection + graph-equivalence tests 10x each under a 2-process CPU hog (STRESS_RUNS=N)
@@ -45,6 +51,12 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
 PYTEST_ARGS ?=
 ARGS ?=
+# make test-fast's pytest-xdist workers (the machine has 2 cores); 0 runs its tests in one process.
+FAST_JOBS ?= 2
+# pytest and the hundreds of Python processes the tests start keep their bytecode (pytest's
+# rewritten test modules too) under the venv, also where PYTHONDONTWRITEBYTECODE is set:
+# without it each collection and each child compiles its sources again (seconds per run).
+PYTEST := env -u PYTHONDONTWRITEBYTECODE PYTHONPYCACHEPREFIX=$(VENV_ABS)/pycache $(BIN)/python -m pytest
 
 .PHONY: help venv demo test test-fast lint colcon bench stress clean clean-cache mutate
 
@@ -72,16 +84,20 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 
 # ruff first, pytest last (so its summary closes the output); fail if either fails.
+# make test runs every test in one process: the DDS tests are timed on 2 cores, and they
+# are most of its time; make test-fast runs the rest on both cores (--dist loadgroup: the
+# tests of a module that makes a fixture for all of them run in one worker, test/conftest.py).
 test: $(STAMP)
 	@rc=0; \
 	$(BIN)/ruff check . || rc=1; \
-	$(BIN)/python -m pytest -q test $(PYTEST_ARGS) || rc=$$?; \
+	$(PYTEST) -q test $(PYTEST_ARGS) || rc=$$?; \
 	exit $$rc
 
 test-fast: $(STAMP)
 	@rc=0; \
 	$(BIN)/ruff check . || rc=1; \
-	$(BIN)/python -m pytest -q test -m "not dds and not cluster" $(PYTEST_ARGS) || rc=$$?; \
+	$(PYTEST) -q test -m "not dds and not cluster and not slow" -n $(FAST_JOBS) --dist loadgroup \
+	    $(PYTEST_ARGS) || rc=$$?; \
 	exit $$rc
 
 # colcon-common-extensions (requirements-dev.txt) gives install/setup.bash (colcon-bash)

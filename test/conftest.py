@@ -11,7 +11,14 @@
 * Tests by layer, one folder each, marked by their folder: ``unit`` (no ROS),
   ``ros`` (rclpy in-process, a private ``Context``), ``dds`` (several processes over
   DDS), ``install`` (pip/colcon layouts), ``cluster`` (Ray instances and clusters: seconds
-  to start each). ``make test-fast`` runs ``-m "not dds and not cluster"``.
+  to start each). ``make test-fast`` runs ``-m "not dds and not cluster and not slow"`` on two
+  cores (pytest-xdist, ``-n 2 --dist loadgroup``); ``make test`` runs every test, in one process.
+* ``@pytest.mark.slow`` (pyproject.toml): seconds of waiting or compiling that guard a behaviour
+  ``make test`` checks and ``make test-fast`` leaves out; each one is named in ``make help``
+  (``test/unit/test_make_targets.py`` checks).
+* Under xdist each worker is a session of its own: its own ``ROS_DOMAIN_ID`` (its own lock).
+  The tests of a module with a module-scoped fixture of its own (a sweep, a pip or colcon
+  install: seconds to make) go to one worker, which makes it once (``xdist_group``).
   ``support/`` holds what tests import or start (the contract plant, an MCAP writer).
 * ``@pytest.mark.requires_ros`` (implied by ``ros`` and ``dds``): the test is skipped
   when ``rclpy`` cannot be imported (no sourced ROS 2 and no ROS wheels).
@@ -105,7 +112,19 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(getattr(pytest.mark, layer))
             if layer in _NEEDS_ROS:
                 item.add_marker(pytest.mark.requires_ros)
+        if _uses_a_module_fixture_of_its_own(item):
+            item.add_marker(pytest.mark.xdist_group(rel.replace(os.sep, '/').split('::', 1)[0]))
     _check_domain(config, items)
+
+
+def _uses_a_module_fixture_of_its_own(item) -> bool:
+    """True when ``item`` uses a module-scoped fixture defined in its own module (made once per worker)."""
+    info = getattr(item, '_fixtureinfo', None)
+    if info is None:
+        return False
+    module = item.nodeid.split('::', 1)[0]
+    return any(defs[-1].scope == 'module' and defs[-1].baseid == module
+               for name in item.fixturenames for defs in [info.name2fixturedefs.get(name)] if defs)
 
 
 def _check_domain(config, items) -> None:

@@ -56,6 +56,7 @@ def _run(block_s: float, how: str = "python", after_s: float = 0.0,
     return res, time.monotonic() - t0
 
 
+@pytest.mark.slow  # each waits out the bound and the flush: ~4 s
 @pytest.mark.parametrize("how", ["python", "gil"])
 def test_a_teardown_that_hangs_ends_with_every_stack_and_status_1(how):
     res, took = _run(block_s=60.0, how=how)
@@ -79,6 +80,7 @@ def test_an_end_within_the_bound_changes_nothing(block_s, after_s):
     assert "returned" in res.stdout and "Timeout" not in res.stderr, res
 
 
+@pytest.mark.slow  # a 4 s teardown waited out
 def test_unbounded_without_a_timeout():
     """``teardown_timeout`` None (the default: programs whose end writes files) leaves the end as it was."""
     res, _ = _run(block_s=4.0, bound_s=-1.0)

@@ -203,17 +203,51 @@ def test_run_node_names_a_parameter_the_node_does_not_have(passes_on):
         assert len(said) == 1 and "sed (did you mean seed?)" in said[0], said
 
 
-@pytest.mark.parametrize("program", ["learner", "plant", "record", "check-plant", "plant_host", "experiment_manager"])
-def test_help_survives_python_OO(program):
-    """--help does not lean on docstrings (gone under -OO): a usage line and what the program is."""
+HELP_PROGRAMS = ["learner", "plant", "record", "check-plant", "plant_host", "experiment_manager"]
+_HELP_END = "--- end of --help, exit status:"
+# Each program's ``sutton_rl.apps.cli PROGRAM --help`` run as ``python -m`` runs it (runpy), one after the
+# other in one interpreter: six start-ups of rclpy & co cost seconds; -OO holds for the whole process.
+_EVERY_HELP = f"""
+import runpy, sys, traceback
+for program in sys.argv[1:]:
+    sys.argv = ["sutton_rl.apps.cli", program, "--help"]
+    try:
+        runpy.run_module("sutton_rl.apps.cli", run_name="__main__", alter_sys=True)
+        status = "no SystemExit"
+    except SystemExit as exc:
+        status = 0 if exc.code is None else exc.code
+    except BaseException:
+        traceback.print_exc(file=sys.stdout)
+        status = "an exception"
+    sys.stderr.flush()
+    print("\\n{_HELP_END}", status, flush=True)
+"""
+
+
+@pytest.fixture(scope="module")
+def help_under_OO() -> dict[str, tuple[str, str]]:
+    """Each program's ``--help`` under ``python -OO``: program -> (exit status, what it printed)."""
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-OO", "-m", "sutton_rl.apps.cli", program, "--help"],
-                         capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-OO", "-c", _EVERY_HELP, *HELP_PROGRAMS],
+                         capture_output=True, text=True, timeout=240)
     assert out.returncode == 0, out.stderr[-2000:]
-    lines = [line for line in out.stdout.splitlines() if line.strip()]
-    assert lines[0].startswith("usage: ") and len(lines) >= 2, out.stdout
+    # help 1, END status 1, help 2, END status 2, ...
+    parts = out.stdout.split(f"\n{_HELP_END} ")
+    assert len(parts) == len(HELP_PROGRAMS) + 1, (out.stdout[-2000:], out.stderr[-2000:])
+    texts = [parts[0]] + [p.partition("\n")[2] for p in parts[1:-1]]
+    statuses = [p.partition("\n")[0] for p in parts[1:]]
+    return {p: (c, t) for p, c, t in zip(HELP_PROGRAMS, statuses, texts)}
+
+
+@pytest.mark.parametrize("program", HELP_PROGRAMS)
+def test_help_survives_python_OO(program, help_under_OO):
+    """--help does not lean on docstrings (gone under -OO): a usage line and what the program is."""
+    status, text = help_under_OO[program]
+    assert status == "0", text[-2000:]
+    lines = [line for line in text.splitlines() if line.strip()]
+    assert lines[0].startswith("usage: ") and len(lines) >= 2, text
 
 
 def test_the_recorders_help_names_every_parameter_it_declares(capfd):

@@ -16,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 _CHILD = """
@@ -42,6 +44,7 @@ def _run(copy: Path, cache: Path) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow  # three cold numba compiles of the runner: ~21 s
 def test_an_edited_kernel_function_reaches_the_runner(tmp_path):
     copy = tmp_path / "repo"
     for name in ("sutton_rl", "sutton_rl_env", "config"):

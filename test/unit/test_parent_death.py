@@ -34,7 +34,8 @@ def _running(pid: int) -> bool:
     return "State:\tZ" not in status  # a zombie has ended
 
 
-@pytest.mark.parametrize("die", [True, False])
+# die=False waits the full 10 s in which the child must not end: make test only.
+@pytest.mark.parametrize("die", [True, pytest.param(False, marks=pytest.mark.slow)])
 def test_a_child_started_to_die_with_its_parent_ends_when_the_parent_is_killed(die):
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     parent = subprocess.Popen([sys.executable, "-c", PARENT, "1" if die else "0"], stdout=subprocess.PIPE,
