@@ -10,6 +10,7 @@
 #                      test/unit/test_parent_death.py::test_a_child_started_to_die_with_its_parent_ends_when_the_parent_is_killed[False]
 #                      test/ros/test_lifecycle.py::test_a_teardown_that_hangs_ends_with_every_stack_and_status_1
 #                      test/ros/test_lifecycle.py::test_unbounded_without_a_timeout
+#                      test/unit/test_golden.py::test_sweep_results_equal_the_golden_files
 #   make colcon      colcon build of this package into build/ install/ log/
 #   make bench       run benchmarks/*.py
 #   make stress      fault-injection + graph-equivalence tests 10x each under a 2-process CPU hog (STRESS_RUNS=N)

@@ -34,6 +34,7 @@ def _sweep(name: str, out: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-2000:]
 
 
+@pytest.mark.slow  # a sweep in a process of its own: make test runs it, test-fast does not
 @pytest.mark.parametrize("name", ["small", pytest.param("figure6_mountain_car", marks=SLOW),
                                   pytest.param("figure6_puddle_world", marks=SLOW)])
 def test_sweep_results_equal_the_golden_files(name: str, tmp_path: Path) -> None:
