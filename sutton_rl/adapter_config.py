@@ -277,7 +277,8 @@ def load_function(text: object, key: str) -> Callable[..., Any]:
     try:
         module = importlib.import_module(module_name)
     except Exception as exc:  # noqa: BLE001 - a user's module may fail in any way on import
-        raise _fail(key, text, f"cannot import {module_name} ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        raise _fail(key, text, f"cannot import {module_name} ({type(exc).__name__}: {first}); "
                     "its package must be on the Python path (PYTHONPATH, or installed)") from None
     fn = getattr(module, name, None)
     if not callable(fn):

@@ -265,7 +265,8 @@ def run(
                          "set a step limit for the task")
     if not task.registered:
         raise ValueError(f"task {task.name!r} is a plant the project does not know (task.interface): the in-process "
-                         "runner has no plant for it; run it over topics (sutton-rl learner, with the plant on the graph)")
+                         "runner has no plant for it; run it over topics (sutton-rl learner, with the plant on the "
+                         "graph)")
     agent_list = _as_agents(agents, len(seeds))
     spec = PLANTS[task.name]
     coder = TileCoder(agent_list[0].tiles)

@@ -21,7 +21,10 @@ from sutton_rl.core.tiles import TileCoder, active_tiles
 @njit(cache=True)
 def rms_error(tab: np.ndarray, fs: np.ndarray, prm: np.ndarray, ti: np.ndarray, tf: np.ndarray, hash_size: int,
               states: np.ndarray, targets: np.ndarray, n_act: int, feats: np.ndarray, q: np.ndarray) -> float:
-    """``sqrt(mean_j (Q(states[j], 0) - targets[j])^2)``; ``feats`` (int64[c]) and ``q`` (float64[n_act]) are scratch."""
+    """``sqrt(mean_j (Q(states[j], 0) - targets[j])^2)``.
+
+    ``feats`` (int64[c]) and ``q`` (float64[n_act]) are scratch.
+    """
     total = 0.0
     for j in range(states.shape[0]):
         active_tiles(ti, tf, hash_size, states[j], feats)
@@ -31,7 +34,8 @@ def rms_error(tab: np.ndarray, fs: np.ndarray, prm: np.ndarray, ti: np.ndarray, 
     return math.sqrt(total / states.shape[0])
 
 
-def rms_error_of_weights(weights: np.ndarray, coder: TileCoder, states: np.ndarray, targets: np.ndarray, mean: bool = False) -> float:
+def rms_error_of_weights(weights: np.ndarray, coder: TileCoder, states: np.ndarray, targets: np.ndarray,
+                         mean: bool = False) -> float:
     """:func:`rms_error` from a weight table (``float64[table_size, n_actions]``, e.g. a recorded snapshot).
 
     ``mean``: the agent's value convention is ``mean`` (Q is the mean of the active weights).

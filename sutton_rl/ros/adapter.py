@@ -124,7 +124,8 @@ class AdapterNode(PlantNode):
         reset = f"reset by {c.reset.service} ({c.reset.type})" if c.reset else "no reset service"
         return (f"adapter of {c.source} ({c.obs_dim} observations from "
                 f"{', '.join(c.topics[a].name for a in c.observed_topics)}; {c.n_actions} actions on "
-                f"{', '.join(c.topics[a].name for a in c.command_topics)}; {reset}; plant_timeout {c.plant_timeout:g} s)")
+                f"{', '.join(c.topics[a].name for a in c.command_topics)}; {reset}; "
+                f"plant_timeout {c.plant_timeout:g} s)")
 
     def _setup(self) -> None:
         super()._setup()

@@ -15,8 +15,8 @@ journal without its lock, never changed.
 
 **Late viewers.**  The WebSocket has no latching: the node keeps the latest ``learning_curve``
 (the whole curve so far), ``value_image``, ``sweep_table`` and ``sweep_progress`` and logs them
-again when a client subscribes to their channel (the SDK's ``ServerListener.on_subscribe`` queues the channel; the node's thread sends, in
-order with the live messages).
+again when a client subscribes to their channel (the SDK's ``ServerListener.on_subscribe``
+queues the channel; the node's thread sends, in order with the live messages).
 The SDK sends a message to every subscriber of its channel, so a viewer already subscribed
 gets that message twice; each of these messages is a whole state, not an increment, so
 nothing is counted twice.

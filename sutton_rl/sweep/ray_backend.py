@@ -384,7 +384,8 @@ class RayBackend:
         try:
             self._task = ray.remote(max_retries=config.max_retries, num_cpus=1)(_run_task)
             self._check_nodes()
-            where = "a Ray instance on this machine" if config.address == LOCAL else f"the Ray cluster at {config.address}"
+            where = ("a Ray instance on this machine" if config.address == LOCAL
+                     else f"the Ray cluster at {config.address}")
             self.log(f"{where}{self.progress_note.removeprefix(' on ray')}: sutton_rl {__version__} "
                      f"(contract version {contract.CONTRACT_VERSION}) on every node; Ray's own log: {self.log_file}")
             if self.recordings is not None and self.recordings.is_dir():

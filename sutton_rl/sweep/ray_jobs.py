@@ -58,7 +58,8 @@ def check_submit(address: str, out: str | None) -> None:
                          "http://HEAD:8265 (its dashboard's address)")
     if not out or not os.path.isabs(out):
         raise ValueError(f"--submit needs --out as an absolute path on the head (or storage the nodes share), e.g. "
-                         f"--out /data/runs/sweep; got {out!r}: the job's working folder is replaced and deleted by Ray")
+                         f"--out /data/runs/sweep; got {out!r}: the job's working folder is replaced and deleted by "
+                         "Ray")
 
 
 def working_dir(sweep_file: Path, into: Path) -> str:
