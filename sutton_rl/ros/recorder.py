@@ -59,6 +59,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import CallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -87,8 +89,11 @@ RUN_CONFIG_TOPIC = contract.RUN_CONFIG
 #: How often topics still waiting for a publisher (to learn their type) are looked up.
 DISCOVERY_PERIOD = 0.5
 FLUSH_MIN, FLUSH_MAX = 0.05, 3600.0
-#: Messages taken from one subscription per executor callback (see RecorderNode._on_message).
+#: Messages taken from one subscription per executor callback or poll (see RecorderNode._take).
 DRAIN_MAX = 256
+#: Seconds between two polls of the raw subscriptions (wall-time stamps, see RecorderNode):
+#: at 6,400 steps/s about 130 messages a topic, far below the queue of RECORDER_STEP_DEPTH.
+POLL_PERIOD = 0.02
 #: Longest the drain at shutdown goes on while messages keep coming (a pair still running).
 DRAIN_TIMEOUT_S = 2.0
 #: History depth requested from the publishers of a topic outside the contract.
@@ -164,6 +169,45 @@ def _qos_from_rclpy(q: Any) -> QosProfile:
     )
 
 
+class _Polled(CallbackGroup):
+    """A callback group the executor never waits on: its subscriptions are taken by a timer.
+
+    One executor wake-up (building the wait set of every entity) costs far more than
+    recording a message, and a lock-step pair sends a few messages at a time, so a recorder
+    woken per message spent most of its time waking up (docs/BENCHMARKS.md).
+    """
+
+    def can_execute(self, entity: Any) -> bool:
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        pass
+
+
+_OTHER, _STEP, _SUMMARY, _TRAJECTORY = range(4)
+
+
+class _Tap:
+    """One recorded subscription and what recording its messages needs, looked up once."""
+
+    __slots__ = ("sub", "topic", "type_name", "kind", "end", "step_topic", "offered", "take")
+
+    def __init__(self, sub: Any, type_name: str, kind: int, step_topic: str | None) -> None:
+        self.sub = sub
+        self.topic: str = sub.topic_name
+        self.type_name = type_name
+        self.kind = kind
+        #: A trial's last message (a ``trial_trajectory``, of any namespace): the chunk is closed after it.
+        self.end = self.topic.rsplit("/", 1)[-1] == contract.TRIAL_TRAJECTORY
+        self.step_topic = step_topic
+        #: The publishers' offered profiles (None until the first message: they are looked up then).
+        self.offered: tuple[QosProfile, ...] | None = None
+        self.take = sub.handle.take_message
+
+
 def _message_class(type_name: str) -> type:
     pkg, _, typ = normalize_type(type_name).split("/")
     return getattr(importlib.import_module(f"{pkg}.msg"), typ)
@@ -222,7 +266,12 @@ class RecorderNode(Node):
         # The pair's per-step topics (the summary's namespace), counted by self.steps.
         self._step_topics = {self.resolve_topic_name(t): t for t in contract.STEP_TOPICS}
         self._subs: dict[str, Any] = {}
+        self._taps: dict[str, _Tap] = {}  # topic name as configured -> its subscription's state
         self._types: dict[str, str] = {}  # fully-qualified topic -> type
+        # Stamped by wall time (each message's DDS receive time), the raw subscriptions are
+        # polled every POLL_PERIOD rather than waking the executor per message; by the node's
+        # simulated clock, a message must be taken when it comes (its stamp is the clock then).
+        self._polled = None if self._sim_time else _Polled()
         self._offered: dict[str, tuple[QosProfile, ...]] = {}
         self._waiting: list[TopicSpec] = []
         for spec in self.config.topics:
@@ -235,6 +284,8 @@ class RecorderNode(Node):
                                                  qos.topic_profile(RUN_CONFIG_TOPIC))
         self._discovery = self.create_timer(DISCOVERY_PERIOD, self._discover) if self._waiting else None
         self._flush_timer = self.create_timer(self.config.flush_period, self.recording.flush)
+        self._poll_timer = None if self._polled is None else self.create_timer(
+            POLL_PERIOD, self._poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._discover()
         self.get_logger().info(f"recording {sorted(s.name for s in self.config.topics)} to {self.recording.path}")
@@ -254,9 +305,18 @@ class RecorderNode(Node):
             self.get_logger().error(f"topic {name}: {exc}; not recorded")
             return
         sub = self.create_subscription(cls, name, lambda data, info, key=name: self._on_message(key, data, info),
-                                       profile, raw=True)
+                                       profile, raw=True, callback_group=self._polled)
+        if self._polled is not None:  # its QoS events (an incompatible publisher is logged) are still waited on
+            for handler in sub.event_handlers:
+                handler.callback_group = self.default_callback_group
+                self.default_callback_group.add_entity(handler)
         self._subs[name] = sub
-        self._types[sub.topic_name] = normalize_type(type_name)
+        topic = sub.topic_name
+        self._types[topic] = normalize_type(type_name)
+        kind = (_STEP if topic in self._step_topics else _SUMMARY if topic == self._summary_topic
+                else _TRAJECTORY if topic == self._trajectory_topic else _OTHER)
+        tap = self._taps[name] = _Tap(sub, self._types[topic], kind, self._step_topics.get(topic))
+        tap.offered = self._offered.get(topic)
 
     def _discover(self) -> None:
         """Subscribe to waiting topics whose publishers have appeared (their type and QoS)."""
@@ -284,51 +344,62 @@ class RecorderNode(Node):
             self._discovery.cancel()
 
     def _on_message(self, key: str, data: bytes, info: dict[str, int]) -> None:
-        sub = self._subs[key]
-        topic = sub.topic_name
-        offered = self._offered.get(topic)
+        """The executor's callback (simulated time): record the message, then what is queued behind it."""
+        tap = self._taps[key]
+        if self._record(tap, data, info):
+            # One executor wake-up costs far more than recording a message, so the messages
+            # already queued on this subscription are taken here too, up to DRAIN_MAX.
+            self._take(tap, DRAIN_MAX - 1)
+
+    def _poll(self) -> None:
+        """The poll timer (wall time): take what is queued on every raw subscription, up to DRAIN_MAX each."""
+        for tap in self._taps.values():
+            self._take(tap, DRAIN_MAX)
+
+    def _take(self, tap: _Tap, limit: int) -> int:
+        """Take and record up to ``limit`` messages queued on ``tap``'s subscription; returns how many."""
+        n = 0
+        take, cls = tap.take, tap.sub.msg_type
+        with tap.sub.handle:
+            while n < limit:
+                taken = take(cls, True)
+                if taken is None:
+                    break
+                n += 1
+                if not self._record(tap, *taken):
+                    break
+        return n
+
+    def _record(self, tap: _Tap, data: bytes, info: dict[str, int]) -> bool:
+        """Record one raw message of ``tap``; False if its type cannot be recorded (logged)."""
+        offered = tap.offered
         if offered is None:  # the publishers' profiles, as rosbag2 stores them, on first message
-            offered = tuple(_qos_from_rclpy(i.qos_profile) for i in self.get_publishers_info_by_topic(topic))
-            self._offered[topic] = offered
+            offered = tap.offered = self._offered[tap.topic] = tuple(
+                _qos_from_rclpy(i.qos_profile) for i in self.get_publishers_info_by_topic(tap.topic))
             # When a publisher is matched late (DDS discovery), what it sent before is not recorded.
-            self.get_logger().info(f"first message on {topic}")
-        type_name = self._types[topic]
-        end = topic.rsplit("/", 1)[-1] == contract.TRIAL_TRAJECTORY
-        summary = topic == self._summary_topic
-        step_topic = self._step_topics.get(topic)
-        offered_qos = offered or None
-        # One executor wake-up costs far more than recording a message (hundreds of us
-        # against a few), so the messages already queued on this subscription are taken
-        # here too, up to DRAIN_MAX: per-step streams of thousands of messages a second
-        # then fit in the reader's queue.
-        for n in range(1, DRAIN_MAX + 1):
-            if self._sim_time:  # as ``ros2 bag record --use-sim-time``: the node's clock (a pair's /clock)
-                recv = self.get_clock().now().nanoseconds
-            else:
-                recv = int(info.get("received_timestamp") or 0) or time.time_ns()
-            src = int(info.get("source_timestamp") or 0) or recv
-            # A trial whose summary or trajectory is not written is named in the recording's lost trials.
-            trial = _trial_key(data) if summary or topic == self._trajectory_topic else None
-            try:
-                written = self.recording.write_raw(topic, type_name, data, recv, src, qos=offered_qos, end_chunk=end,
-                                                   trial=trial)
-            except ValueError as exc:  # a type the recording cannot describe: log, keep going
-                self.get_logger().error(f"topic {topic}: not recorded: {exc}")
-                return
-            if written:
-                if step_topic is not None:
-                    self.steps.saw_step(step_topic, data)
-                elif summary:
-                    self._saw_summary(data)
-                elif topic == self._trajectory_topic:
-                    self._saw_trajectory(data)
-            if n == DRAIN_MAX:  # leave the rest to the next wake-up: other topics get their turn
-                return
-            with sub.handle:
-                taken = sub.handle.take_message(sub.msg_type, True)
-            if taken is None:
-                return
-            data, info = taken
+            self.get_logger().info(f"first message on {tap.topic}")
+        if self._sim_time:  # as ``ros2 bag record --use-sim-time``: the node's clock (a pair's /clock)
+            recv = self.get_clock().now().nanoseconds
+        else:
+            recv = info.get("received_timestamp") or time.time_ns()
+        src = info.get("source_timestamp") or recv
+        kind = tap.kind
+        # A trial whose summary or trajectory is not written is named in the recording's lost trials.
+        trial = _trial_key(data) if kind == _SUMMARY or kind == _TRAJECTORY else None
+        try:
+            written = self.recording.write_raw(tap.topic, tap.type_name, data, recv, src, qos=offered or None,
+                                               end_chunk=tap.end, trial=trial)
+        except ValueError as exc:  # a type the recording cannot describe: log, keep going
+            self.get_logger().error(f"topic {tap.topic}: not recorded: {exc}")
+            return False
+        if written:
+            if kind == _STEP:
+                self.steps.saw_step(tap.step_topic, data)  # type: ignore[arg-type]
+            elif kind == _SUMMARY:
+                self._saw_summary(data)
+            elif kind == _TRAJECTORY:
+                self._saw_trajectory(data)
+        return True
 
     def _saw_summary(self, data: bytes) -> None:
         """Note a recorded trial summary in the ledgers (its ``[run, trial]``, its steps)."""
@@ -427,22 +498,17 @@ class RecorderNode(Node):
         Passes over all subscriptions until one takes nothing (a pair still running keeps
         them filling: then it stops after ``timeout_s``).
         """
-        subs = [(None, self._run_sub), *self._subs.items()]
         taken_total = 0
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
+            with self._run_sub.handle:
+                got = self._run_sub.handle.take_message(self._run_sub.msg_type, False)
             taken = 0
-            for key, sub in subs:
-                with sub.handle:
-                    got = sub.handle.take_message(sub.msg_type, key is not None)
-                if got is None:
-                    continue
+            if got is not None:
                 taken += 1
-                if key is None:
-                    msg, _ = got
-                    self._on_run_config(msg)
-                else:
-                    self._on_message(key, *got)
+                self._on_run_config(got[0])
+            for tap in self._taps.values():
+                taken += self._take(tap, DRAIN_MAX)
             taken_total += taken
             if not taken:
                 break
