@@ -179,6 +179,15 @@ class StepLedger:
 
     def saw_step(self, topic: str, raw: bytes | memoryview) -> None:
         """A serialized ``state``/``reward``/``action`` message was recorded."""
+        # The recorder's per-message path: the contract's layout decoded in place (step_key's
+        # fast path, inlined: a call less per message); anything else through step_key.
+        if len(raw) >= 36 and raw[:8] == _CDR_HEAD:
+            n, a, b = _HEAD[_KIND[topic]].unpack_from(raw, 12)
+            if n >= 2 and 0 <= a <= 2**53 and 0 <= b <= MAX_STEP:
+                trial, step = int(a), int(b)
+                if trial == a and step == b:
+                    self.saw_key(topic, trial, step)
+                    return
         key = step_key(topic, raw)
         if key is None:
             self.unkeyed += 1

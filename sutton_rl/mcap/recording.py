@@ -463,15 +463,16 @@ class Recording:
             self._lost.update([trial] if trial is not None else [])
             return False
         try:
-            group = [(spec, len(data)) for spec, data, _, _ in items]
-            if not self._make_room(lambda: self._final_size(group)):
+            if self._limit is not None and not self._make_room(
+                    lambda: self._final_size([(spec, len(data)) for spec, data, _, _ in items])):
                 self.messages_dropped += len(items)
                 self._lost.update([trial] if trial is not None else [])
                 return False
             w = self._writer
             assert w is not None
+            ids = self._channel_ids
             for spec, data, log_time, publish_time in items:
-                w.add_message(self._channel(spec), log_time, data, publish_time)
+                w.add_message(ids.get(spec.topic) or self._channel(spec), log_time, data, publish_time)
             self.messages_written += len(items)
             if trial is not None:
                 self._pending.append(trial)
@@ -533,11 +534,20 @@ class Recording:
         closed when it reaches :data:`CHUNK_BYTES`.  ``trial``: the ``(run, trial)`` of a trial
         summary or trajectory, named in :attr:`lost_trials` if it is not written.
         """
-        topic = topic if topic.startswith("/") else "/" + topic
-        spec = self._spec(topic, type_name, qos)
+        spec = self.raw_channel(topic, type_name, qos)
         t = int(log_time)
         return self._write([(spec, bytes(cdr_bytes), t, t if publish_time is None else int(publish_time))], end_chunk,
                            trial)
+
+    def raw_channel(self, topic: str, type_name: str, qos: Sequence[QosProfile] | None = None) -> _ChannelSpec:
+        """The channel :meth:`write_raw` writes ``topic`` to, for :meth:`write_raw_to` (``ValueError`` as there)."""
+        return self._spec(topic if topic.startswith("/") else "/" + topic, type_name, qos)
+
+    def write_raw_to(self, channel: _ChannelSpec, cdr_bytes: bytes, log_time: int, publish_time: int,
+                     end_chunk: bool = False, trial: tuple[int, int] | None = None) -> bool:
+        """:meth:`write_raw` to a channel of :meth:`raw_channel`: the recorder's per-message path
+        (bytes and integer times as they come from rclpy: not converted again)."""
+        return self._write(((channel, cdr_bytes, log_time, publish_time),), end_chunk, trial)
 
     def write_run_metadata(self, run: int, mapping: Mapping[str, str]) -> bool:
         """Write a ``sutton_rl.run`` metadata record: ``mapping`` plus ``run``.

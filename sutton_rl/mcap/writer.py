@@ -198,21 +198,27 @@ class McapWriter:
         self._chunk += rec
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        # The recorder's per-message path (tens of thousands a second): comparisons, not min()/max() calls.
         chunk = self._chunk
-        if not self._index:  # the chunk's first message
+        index = self._index
+        if not index:  # the chunk's first message
             self._c_min = self._c_max = log_time
-        idx = self._index.get(channel_id)
+        elif log_time < self._c_min:
+            self._c_min = log_time
+        elif log_time > self._c_max:
+            self._c_max = log_time
+        idx = index.get(channel_id)
         if idx is None:
-            idx = self._index[channel_id] = []
+            idx = index[channel_id] = []
         idx += (log_time, len(chunk))
         chunk += _MSG.pack(_OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
         chunk += data
-        self._c_min = min(self._c_min, log_time)
-        self._c_max = max(self._c_max, log_time)
         self._counts[channel_id] += 1
         self.message_count += 1
-        self.t_min = log_time if self.t_min is None else min(self.t_min, log_time)
-        self.t_max = max(self.t_max, log_time)
+        if self.t_min is None or log_time < self.t_min:
+            self.t_min = log_time
+        if log_time > self.t_max:
+            self.t_max = log_time
 
     def channel_count(self, channel_id: int) -> int:
         """Messages written on a channel."""

@@ -193,7 +193,7 @@ _OTHER, _STEP, _SUMMARY, _TRAJECTORY = range(4)
 class _Tap:
     """One recorded subscription and what recording its messages needs, looked up once."""
 
-    __slots__ = ("sub", "topic", "type_name", "kind", "end", "step_topic", "offered", "take")
+    __slots__ = ("sub", "topic", "type_name", "kind", "end", "step_topic", "offered", "take", "channel")
 
     def __init__(self, sub: Any, type_name: str, kind: int, step_topic: str | None) -> None:
         self.sub = sub
@@ -206,6 +206,8 @@ class _Tap:
         #: The publishers' offered profiles (None until the first message: they are looked up then).
         self.offered: tuple[QosProfile, ...] | None = None
         self.take = sub.handle.take_message
+        #: The recording's channel (:meth:`Recording.raw_channel`), once the offered profiles are known.
+        self.channel: Any = None
 
 
 def _message_class(type_name: str) -> type:
@@ -372,12 +374,18 @@ class RecorderNode(Node):
 
     def _record(self, tap: _Tap, data: bytes, info: dict[str, int]) -> bool:
         """Record one raw message of ``tap``; False if its type cannot be recorded (logged)."""
-        offered = tap.offered
-        if offered is None:  # the publishers' profiles, as rosbag2 stores them, on first message
-            offered = tap.offered = self._offered[tap.topic] = tuple(
-                _qos_from_rclpy(i.qos_profile) for i in self.get_publishers_info_by_topic(tap.topic))
-            # When a publisher is matched late (DDS discovery), what it sent before is not recorded.
-            self.get_logger().info(f"first message on {tap.topic}")
+        channel = tap.channel
+        if channel is None:  # the publishers' profiles, as rosbag2 stores them, on first message
+            if tap.offered is None:
+                tap.offered = self._offered[tap.topic] = tuple(
+                    _qos_from_rclpy(i.qos_profile) for i in self.get_publishers_info_by_topic(tap.topic))
+                # When a publisher is matched late (DDS discovery), what it sent before is not recorded.
+                self.get_logger().info(f"first message on {tap.topic}")
+            try:
+                channel = tap.channel = self.recording.raw_channel(tap.topic, tap.type_name, tap.offered or None)
+            except ValueError as exc:  # a type the recording cannot describe: log, keep going
+                self.get_logger().error(f"topic {tap.topic}: not recorded: {exc}")
+                return False
         if self._sim_time:  # as ``ros2 bag record --use-sim-time``: the node's clock (a pair's /clock)
             recv = self.get_clock().now().nanoseconds
         else:
@@ -386,13 +394,7 @@ class RecorderNode(Node):
         kind = tap.kind
         # A trial whose summary or trajectory is not written is named in the recording's lost trials.
         trial = _trial_key(data) if kind == _SUMMARY or kind == _TRAJECTORY else None
-        try:
-            written = self.recording.write_raw(tap.topic, tap.type_name, data, recv, src, qos=offered or None,
-                                               end_chunk=tap.end, trial=trial)
-        except ValueError as exc:  # a type the recording cannot describe: log, keep going
-            self.get_logger().error(f"topic {tap.topic}: not recorded: {exc}")
-            return False
-        if written:
+        if self.recording.write_raw_to(channel, data, recv, src, tap.end, trial):
             if kind == _STEP:
                 self.steps.saw_step(tap.step_topic, data)  # type: ignore[arg-type]
             elif kind == _SUMMARY:
