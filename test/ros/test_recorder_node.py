@@ -390,3 +390,34 @@ def test_a_recorder_whose_disk_fills_closes_an_indexed_file_and_names_the_lost_t
                 got.setdefault(c.topic.rsplit("/", 1)[-1], set()).add(int(bag.deserialize(raw, c.msgtype).data[1]))
         whole = got[contract.TRIAL_SUMMARY] & got.get(contract.TRIAL_TRAJECTORY, set())
         assert whole and whole.isdisjoint(lost) and whole | lost == set(range(n))  # every trial whole or named
+
+
+@pytest.mark.requires_ros
+@pytest.mark.parametrize("sim_time", [False, True])
+def test_raw_subscriptions_are_polled_unless_stamped_by_sim_time(tmp_path, sim_time):
+    """Wall-time stamps: the executor never waits on the raw subscriptions (a wake-up costs far more
+    than recording a message; a timer takes them); sim time: taken on their callback, stamped then."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from sutton_rl.ros.recorder import POLL_PERIOD, RecorderNode
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        rec = RecorderNode(context=ctx, namespace="/poll1", parameter_overrides=[
+            Parameter("directory", value=str(tmp_path)), Parameter("use_sim_time", value=sim_time)])
+        ex = SingleThreadedExecutor(context=ctx)
+        raw = [t.sub for t in rec._taps.values()]
+        assert len(raw) == len(rec.config.topics)
+        assert [ex.can_execute(s) for s in raw] == [sim_time] * len(raw)
+        assert ex.can_execute(rec._run_sub)  # run_config is no raw subscription: a callback
+        polls = [t for t in rec.timers if t.timer_period_ns == int(POLL_PERIOD * 1e9)]
+        assert len(polls) == (0 if sim_time else 1)
+        # The QoS events of a polled subscription (an incompatible publisher is logged) are still waited on.
+        assert all(ex.can_execute(h) for s in raw for h in s.event_handlers)
+        rec.destroy_node()
+        ex.shutdown()
+    finally:
+        rclpy.shutdown(context=ctx)
