@@ -323,7 +323,8 @@ class Recording:
         w = self._writer
         assert w is not None
         new = {spec.topic: spec for spec, _ in group if spec.topic not in self._channel_ids}
-        raw = w.pending_bytes + sum(MESSAGE_RECORD_BYTES + n for _, n in group) + sum(s.record_bytes() for s in new.values())
+        raw = (w.pending_bytes + sum(MESSAGE_RECORD_BYTES + n for _, n in group)
+               + sum(s.record_bytes() for s in new.values()))
         chunk = compressed_bound(raw) + w.chunk_overhead(len(new), len(group)) if raw else 0
         return w.position + meta_bytes + chunk + self._tail_bytes(tuple(new.values()), meta_bytes)
 
@@ -505,7 +506,8 @@ class Recording:
         traj = _encode(records.trajectory_data(run, trial, rows, overridden),
                        records.trajectory_layout(rows.shape[0], rows.shape[1] - 2, len(overridden)))
         s_spec = self._spec(topic_name(ns, contract.TRIAL_SUMMARY), contract.TOPICS[contract.TRIAL_SUMMARY].type, None)
-        t_spec = self._spec(topic_name(ns, contract.TRIAL_TRAJECTORY), contract.TOPICS[contract.TRIAL_TRAJECTORY].type, None)
+        t_spec = self._spec(topic_name(ns, contract.TRIAL_TRAJECTORY), contract.TOPICS[contract.TRIAL_TRAJECTORY].type,
+                            None)
         return self._write([(s_spec, summary, t, t), (t_spec, traj, t, t)], end_chunk=True,
                            trial=(int(run), int(trial)))
 

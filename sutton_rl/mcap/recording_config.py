@@ -67,7 +67,8 @@ class RecordingConfig:
             raise ConfigError(f"recording.compression = {self.compression!r} is invalid: one of {sorted(COMPRESSIONS)}")
         if self.part_bytes is not None:
             top = self.budget_bytes if self.budget_bytes is not None else None
-            if not _is_int(self.part_bytes) or self.part_bytes < MIN_PART_BYTES or (top is not None and self.part_bytes > top):
+            bad = not _is_int(self.part_bytes) or self.part_bytes < MIN_PART_BYTES  # checked first: an int
+            if bad or (top is not None and self.part_bytes > top):
                 raise ConfigError(f"recording.part_bytes = {self.part_bytes!r} is invalid: null or an integer in "
                                   f"[{MIN_PART_BYTES}, budget_bytes]")
         if not _is_int(self.min_free_bytes) or self.min_free_bytes < 0:

@@ -272,7 +272,8 @@ class McapWriter:
         summary_start = self.position
         stats = (struct.pack("<QHIIIIQQ", self.message_count, len(self._schemas), len(self._channels), 0,
                              self.metadata_count, self.chunk_count, self.t_min or 0, self.t_max)
-                 + _U32.pack(10 * len(self._counts)) + b"".join(_HQ.pack(c, n) for c, n in sorted(self._counts.items())))
+                 + _U32.pack(10 * len(self._counts))
+                 + b"".join(_HQ.pack(c, n) for c, n in sorted(self._counts.items())))
         groups = [(_OP_SCHEMA, self._schemas), (_OP_CHANNEL, self._channels),
                   (_OP_STATISTICS, [_record(_OP_STATISTICS, stats)]), (_OP_CHUNK_INDEX, self._chunk_indexes),
                   (_OP_METADATA_INDEX, self._metadata_indexes)]
