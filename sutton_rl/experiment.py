@@ -46,6 +46,8 @@ from sutton_rl.yamlfile import load_yaml
 from sutton_rl_env.registry import PLANTS
 
 #: Keys that were renamed: old -> new. An old key is refused with a message naming the new one.
+#: The largest step limit a trial may have (a plant's, a task's, a sweep's): a billion steps.
+MAX_STEPS_LIMIT = 1_000_000_000
 RENAMED_KEYS: dict[str, str] = {"episodes": "trials", "step_cap": "max_steps", "max_episode_steps": "max_steps"}
 
 
@@ -235,8 +237,8 @@ class TaskConfig:
         if not isinstance(self.name, str) or not _TASK_NAME.match(self.name):
             _fail("task.name", self.name, f"one of {sorted(PLANTS)}, or any name (letters, digits, _.:/-) "
                                           f"with {_INTERFACE_HELP}")
-        if self.max_steps is not None and (not _is_int(self.max_steps) or self.max_steps < 1):
-            _fail("task.max_steps", self.max_steps, "null (no limit) or an integer >= 1")
+        if self.max_steps is not None and (not _is_int(self.max_steps) or not 1 <= self.max_steps <= MAX_STEPS_LIMIT):
+            _fail("task.max_steps", self.max_steps, f"null (no limit) or an integer in [1, {MAX_STEPS_LIMIT}]")
         object.__setattr__(self, "plant", dict(self.plant))
         given = self.interface
         if isinstance(given, Mapping):

@@ -38,8 +38,11 @@ class FolderLock:
         self.directory = Path(directory)
         self.path = self.directory / LOCK_NAME
         self.program = program
-        self.directory.mkdir(parents=True, exist_ok=True)
-        fh: IO[str] = open(self.path, "a+", encoding="utf-8")  # noqa: SIM115 - held open: the lock lives as long as it
+        try:  # a read-only or unwritable folder: one line, as a busy one
+            self.directory.mkdir(parents=True, exist_ok=True)
+            fh: IO[str] = open(self.path, "a+", encoding="utf-8")  # noqa: SIM115 - held open: the lock lives with it
+        except OSError as exc:
+            raise FolderBusy(describe_failure(self.path, "the folder's lock file", exc)) from None
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:

@@ -28,7 +28,7 @@ from sutton_rl.contract import (
     STATUS_TRUNCATED,
 )
 from sutton_rl.core.rng import stream_states
-from sutton_rl.experiment import TaskConfig
+from sutton_rl.experiment import MAX_STEPS_LIMIT, TaskConfig
 from sutton_rl_env.base import check_int, check_real
 from sutton_rl_env.kernels import plant_reset, plant_step
 from sutton_rl_env.registry import PLANTS
@@ -45,7 +45,6 @@ ZERO_ACTIONS: Mapping[str, int] = {"mountain_car": 1, "acrobot": 1, "random_walk
 
 RATE_HZ_RANGE = (0.01, 1000.0)
 ACTION_TIMEOUT_RANGE = (0.001, 3600.0)
-MAX_STEPS_LIMIT = 1_000_000_000
 #: A lock-step plant's simulated seconds per step (``clock_dt``, 0: no clock published).
 CLOCK_DT_RANGE = (0.0, 3600.0)
 SEED_LIMIT = 2**63 - 1  # a ROS integer parameter is an int64

@@ -62,7 +62,9 @@ from sutton_rl.core.config import ConfigError
 from sutton_rl.experiment import resolve_config
 from sutton_rl.files import WriteFailed
 from sutton_rl.folder_lock import FolderBusy, FolderLock
+from sutton_rl.mcap.recording import RecordingError
 from sutton_rl.results.model import CellResult, best_alphas, format_best_table, summarise, write_results
+from sutton_rl.sweep import ray_jobs  # Ray's own modules: only inside its functions
 from sutton_rl.sweep.execute import Backend, Progress, SweepRun, execute
 from sutton_rl.sweep.fast import FastBackend
 from sutton_rl.sweep.folder import OWN_FILES, RECORDINGS, STALE, FolderError, SweepFolder
@@ -300,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"{PROG}: {args.file}: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    refused = None if args.submitted_by is None else _ray_jobs().other_submitter(args.submitted_by)
+    refused = None if args.submitted_by is None else ray_jobs.other_submitter(args.submitted_by)
     if refused:
         print(f"{PROG}: {refused}", file=sys.stderr)
         return EXIT_USAGE
@@ -317,16 +319,8 @@ def main(argv: list[str] | None = None) -> int:
         return exc.exit_status
 
 
-def _ray_jobs() -> Any:
-    from sutton_rl.sweep import ray_jobs  # Ray's own modules are imported only by its functions
-
-    return ray_jobs
-
-
 def _submit(args: argparse.Namespace, sweep: SweepConfig) -> int:
     """``--submit URL``: the sweep as a Ray job on the head (:mod:`sutton_rl.sweep.ray_jobs`); its exit status."""
-    from sutton_rl.sweep import ray_jobs
-
     clash = [opt for opt, given in (("--ray", args.ray is not None), ("--mode graph", args.mode != "fast"),
                                     ("--threads", args.threads is not None), ("--pairs", args.pairs is not None),
                                     ("--namespaces", bool(args.namespaces)), ("--discover", args.discover),
@@ -381,7 +375,7 @@ def run_sweep(args: argparse.Namespace, sweep: SweepConfig,
             if status == EXIT_USAGE and new_folder:  # refused before anything ran: leave no folder behind
                 _remove_new_folder(lock, out)
             return status
-        except WriteFailed as exc:  # a full disk, a quota: one line, the journal keeps what completed
+        except (WriteFailed, RecordingError) as exc:  # a full disk, a quota: one line, the journal keeps what completed
             print(f"{PROG}: {exc}", file=sys.stderr)
             return EXIT_WRITE
         except SweepError as exc:
@@ -424,7 +418,11 @@ def _run_locked(args: argparse.Namespace, sweep: SweepConfig, cells: list, out: 
                 recordings: Path | None, lock: FolderLock,
                 on_batch: Callable[[SweepRun, Progress | None], None] | None) -> int:
     """The sweep, once the folder's lock is held: folder checks, journal, execution, results."""
-    folder = SweepFolder(out, sweep.name)
+    try:
+        folder = SweepFolder(out, sweep.name)
+    except FolderError as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     keys = [c.key for c in cells]
     try:
         backend = BACKENDS[args.mode](args, sweep, recordings)
@@ -432,6 +430,9 @@ def _run_locked(args: argparse.Namespace, sweep: SweepConfig, cells: list, out: 
         print(f"{PROG}: {exc}", file=sys.stderr)
         return EXIT_USAGE
     with contextlib.closing(backend):
+        if folder.adopted:  # said before --fresh acts on what it adopted
+            print(f"adopted {out}: written before the manifest (journal format 1); the files of the project's own "
+                  "names that its journal accounts for are this sweep's, listed in manifest.json")
         if args.fresh:
             removed, kept = folder.fresh()
             print(f"--fresh: removed {removed} files this sweep wrote in {out}"
@@ -444,14 +445,15 @@ def _run_locked(args: argparse.Namespace, sweep: SweepConfig, cells: list, out: 
             return EXIT_USAGE
         folder.claim(OWN_FILES)
         with Journal(out, sweep.name, recording=record, lock=lock) as journal:
-            if folder.adopted or journal.upgraded:
-                print(f"adopted {out}: written before the manifest (journal format 1); its files of the project's own "
-                      f"names are this sweep's, listed in manifest.json; journal upgraded to format 2")
+            if journal.upgraded:
+                print(f"{out / journal.path.name}: journal upgraded to format 2 (a checksum on every line)")
             folder.set_cells(keys)
             moved = folder.tidy_recordings(keys, {o.cell for o in journal.records})
             if moved:
                 print(f"moved {len(moved)} recordings of cells not in this sweep's plan to {out / STALE}: "
                       + ", ".join(moved))
+            if folder.restored:
+                print(f"moved {len(folder.restored)} recordings of cells planned again back from {out / STALE}")
             if sweep.source:
                 from sutton_rl.files import atomic_write_bytes
 

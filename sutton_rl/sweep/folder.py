@@ -39,8 +39,8 @@ STALE = "stale"
 OWN_FILES = (JOURNAL_NAME, "results.csv", "best_alpha.csv", "results.json", "sweep.yaml")
 #: A recording's file name as :class:`~sutton_rl.mcap.recording.Recording` makes it: label, UTC stamp, PID.
 _RECORDING = re.compile(r"(?P<label>.+)_\d{8}T\d{6}_\d+(\.\d+)?\.mcap")
-#: The sweep's figures (:mod:`sutton_rl.results.plots`), for adopting a format-1 folder.
-_FIGURE = re.compile(r"(sweep_.+|best_alpha)\.(png|svg|csv)")
+#: A graph-mode pair's log as :class:`sutton_rl.ros.graph_backend.GraphBackend` names it.
+_LOG = re.compile(r"[A-Za-z0-9_]+_(plant_host|learner)\.log")
 
 
 class FolderError(SweepError):
@@ -72,6 +72,8 @@ class SweepFolder:
         self.had_journal = (self.out / JOURNAL_NAME).exists()
         self.files: set[str] = set()
         self.cells: list[str] = []
+        #: Recordings :meth:`tidy_recordings` moved back from ``stale/`` (their cells are planned again).
+        self.restored: list[str] = []
         if self.path.exists():
             try:
                 d = json.loads(self.path.read_text(encoding="utf-8"))
@@ -79,24 +81,44 @@ class SweepFolder:
                     raise ValueError(f"format {d.get('format') if isinstance(d, dict) else d!r}")
                 self.files = {str(f) for f in d["files"]}
                 self.cells = [str(c) for c in d.get("cells", [])]
+                outside = sorted(f for f in self.files if not self._inside(f))
+                if outside:  # --fresh removes what the manifest lists: never a file outside the folder
+                    raise ValueError(f"it lists {outside[0]!r}, not a path inside the folder")
             except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
-                raise SweepError(f"{self.path} is not a sweep manifest ({exc}); move it away or use another "
-                                 "--out") from None
+                raise FolderError(f"{self.path} is not a sweep manifest ({exc}); move it away or use another "
+                                  "--out (nothing was changed)") from None
         elif self.had_journal:
             self._adopt()
         self.files |= {MANIFEST_NAME, LOCK_NAME}
 
+    def _inside(self, rel: str) -> bool:
+        """``rel`` is a relative path that stays inside the folder (no ``..``, not absolute, no link out)."""
+        p = Path(rel)
+        if p.is_absolute() or ".." in p.parts or not p.parts:
+            return False
+        root = self.out.resolve()
+        return (root / p).resolve().is_relative_to(root)
+
     def _adopt(self) -> None:
-        """A folder of journal format 1 (no manifest): the project's own file names are the sweep's."""
+        """A folder of journal format 1 (no manifest): the sweep's own files, by name and by its journal.
+
+        Its top-level files by their names; recordings (in ``recordings/`` and ``stale/``) only
+        of a cell the journal has lines for; figures only of a task the journal names; pair
+        logs only as graph mode names them.  Anything else stays the user's.
+        """
         self.adopted = True
         found = [n for n in OWN_FILES if (self.out / n).is_file()]
-        for sub, pattern in ((RECORDINGS, _RECORDING), (STALE, _RECORDING), ("figures", _FIGURE)):
+        journal = read_journal(self.out)
+        keys = journal.cell_keys if journal is not None else set()
+        labels = {sanitize_label(k) for k in keys}
+        tasks = {k.split("/", 1)[0] for k in keys}
+        figures = {"best_alpha.png", "best_alpha.svg", "best_alpha.csv"} | {
+            f"sweep_{t}.{ext}" for t in tasks for ext in ("png", "svg", "csv")}
+        for sub, owned in ((RECORDINGS, lambda n: _of(n, labels)), (STALE, lambda n: _of(n, labels)),
+                           ("figures", figures.__contains__), ("graph_logs", _LOG.fullmatch)):
             d = self.out / sub
             if d.is_dir():
-                found += [f"{sub}/{p.name}" for p in sorted(d.iterdir()) if p.is_file() and pattern.fullmatch(p.name)]
-        logs = self.out / "graph_logs"
-        if logs.is_dir():
-            found += [f"graph_logs/{p.name}" for p in sorted(logs.iterdir()) if p.is_file()]
+                found += [f"{sub}/{p.name}" for p in sorted(d.iterdir()) if p.is_file() and owned(p.name)]
         self.files |= set(found)
 
     def owns(self, rel: str) -> bool:
@@ -121,6 +143,8 @@ class SweepFolder:
         removed = 0
         for rel in sorted(self.files - {MANIFEST_NAME, LOCK_NAME}):
             p = self.out / rel
+            if not self._inside(rel):
+                continue  # never outside the folder (the manifest was checked when read: belt and braces)
             if p.is_file() or p.is_symlink():
                 p.unlink()
                 removed += 1
@@ -183,9 +207,26 @@ class SweepFolder:
             self.files.discard(rel)
             self.files.add(f"{STALE}/{target.name}")
             moved.append(p.name)
-        if moved:
+        back = self.restored = self._stale_back(plan)
+        if moved or back:
             self.save()
         return moved
+
+    def _stale_back(self, plan: set[str]) -> list[str]:
+        """The sweep's recordings in ``stale/`` of cells the plan has again go back to ``recordings/``."""
+        stale, back = self.out / STALE, []
+        if not stale.is_dir():
+            return back
+        for p in sorted(stale.iterdir()):
+            rel = f"{STALE}/{p.name}"
+            target = self.out / RECORDINGS / p.name
+            if p.is_file() and self.owns(rel) and _of(p.name, plan) and not target.exists():
+                target.parent.mkdir(exist_ok=True)
+                p.rename(target)
+                self.files.discard(rel)
+                self.files.add(f"{RECORDINGS}/{p.name}")
+                back.append(p.name)
+        return back
 
     def set_cells(self, cell_keys: Iterable[str]) -> None:
         """Record the cells of the plan (what a reader of the folder reads) and save the manifest."""
@@ -203,7 +244,7 @@ class SweepFolder:
         """Claim the files of ``graph_logs/`` (the logs of the pairs the sweep started)."""
         d = self.out / "graph_logs"
         if d.is_dir():
-            self.claim(f"graph_logs/{p.name}" for p in d.iterdir() if p.is_file())
+            self.claim(f"graph_logs/{p.name}" for p in d.iterdir() if p.is_file() and _LOG.fullmatch(p.name))
 
 
 def sweep_root(path: str | Path) -> Path | None:

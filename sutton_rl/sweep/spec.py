@@ -40,6 +40,7 @@ import numpy as np
 
 from sutton_rl.core.config import ConfigError, _check_keys, _deep_merge, _fail, _is_int, _is_real, check_agent_value
 from sutton_rl.experiment import (
+    MAX_STEPS_LIMIT,
     ExperimentConfig,
     check_renamed,
     experiment_from_dict,
@@ -85,9 +86,9 @@ class SweepError(RuntimeError):
 # ----------------------------------------------------------------------------- configuration
 
 
-def _check_pos_int(where: str, value: object, minimum: int = 1) -> None:
-    if not _is_int(value) or value < minimum:
-        _fail(where, value, f"an integer >= {minimum}")
+def _check_pos_int(where: str, value: object, minimum: int = 1, maximum: int | None = None) -> None:
+    if not _is_int(value) or value < minimum or (maximum is not None and value > maximum):
+        _fail(where, value, f"an integer >= {minimum}" if maximum is None else f"an integer in [{minimum}, {maximum}]")
 
 
 @dataclass(frozen=True)
@@ -119,7 +120,7 @@ class SweepTask:
             _fail(f"tasks[{self.label}].measure", self.measure, "steps, cost or failures_per_100k: "
                   f"{self.base.task.name} is a control task (rms_error needs a prediction task, whose plant knows "
                   "its true values, e.g. random_walk)")
-        _check_pos_int(f"tasks[{self.label}].max_steps", self.max_steps)
+        _check_pos_int(f"tasks[{self.label}].max_steps", self.max_steps, maximum=MAX_STEPS_LIMIT)
 
 
 @dataclass(frozen=True)

@@ -151,19 +151,43 @@ def test_a_folder_of_journal_format_1_is_adopted_and_upgraded(tmp_path, capsys):
     lines[0]["format"] = "sutton_rl-sweep-journal/1"
     (out / "journal.jsonl").write_text("".join(json.dumps(d) + "\n" for d in lines))
     (out / "notes.txt").write_text("mine")
+    # The user's own files with names like the project's: adopted only what the journal accounts for.
+    theirs = ["recordings/my_robot_run_20250101T120000_42.mcap", "recordings/demo_20261224T134811_3819.mcap",
+              "figures/sweep_notes.csv", "graph_logs/my_notes.txt"]
+    for rel in theirs:
+        (out / rel).parent.mkdir(exist_ok=True)
+        (out / rel).write_text("theirs")
     capsys.readouterr()
     assert _sweep(f, out) == 0
     text = capsys.readouterr().out
     assert "0 runs run now, 4 from the journal" in text
     (adopted,) = [x for x in text.splitlines() if x.startswith("adopted")]
-    assert "format 1" in adopted and "upgraded to format 2" in adopted
+    assert "format 1" in adopted and "upgraded to format 2" in text
     got = read_journal(out)
     assert got.header["format"] == "sutton_rl-sweep-journal/2" and len(got.records) == 4
     files = json.loads((out / "manifest.json").read_text())["files"]
     assert "results.csv" in files and sum(x.startswith("recordings/") for x in files) == 2
-    assert "notes.txt" not in files
+    assert "notes.txt" not in files and not set(theirs) & set(files)
     assert _sweep(f, out, "--fresh") == 0
     assert (out / "notes.txt").read_text() == "mine"
+    assert all((out / rel).read_text() == "theirs" for rel in theirs)
+
+
+def test_fresh_never_removes_a_file_outside_the_folder_a_manifest_names(tmp_path, capsys):
+    f = _sweep_file(tmp_path)
+    out = tmp_path / "o"
+    assert _sweep(f, out) == 0
+    victims = [tmp_path / "victim.txt", tmp_path / "victim2.txt"]
+    for v in victims:
+        v.write_text("keep me")
+    doc = json.loads((out / "manifest.json").read_text())
+    doc["files"] += ["../victim.txt", str(victims[1])]
+    (out / "manifest.json").write_text(json.dumps(doc))
+    capsys.readouterr()
+    assert _sweep(f, out, "--fresh") == 2
+    (line,) = _err_lines(capsys)
+    assert "is not a sweep manifest" in line and "not a path inside the folder" in line
+    assert all(v.read_text() == "keep me" for v in victims)
 
 
 # ----------------------------------------------------------------------------- case 4: checked lines
@@ -224,6 +248,11 @@ def test_after_a_grid_change_analyze_of_the_folder_draws_exactly_the_cells_of_re
         assert drawn == want
         err = capsys.readouterr().err
         assert "left out 1 files" in err and "stale/" in err
+    # The grid back as it was: the α = 1.0 recording comes back from stale/, the α = 0.7 one goes there.
+    assert _sweep(_sweep_file(tmp_path, record=True), out) == 0
+    assert "1 recordings of cells planned again back from" in capsys.readouterr().out
+    names = sorted(p.name for p in (out / "recordings").glob("*.mcap"))
+    assert len(names) == 2 and any("alpha_1.0" in n for n in names) and not any("alpha_0.7" in n for n in names)
 
 
 # ----------------------------------------------------------------------------- case 7: the size first
@@ -359,3 +388,20 @@ def test_the_demo_refuses_a_folder_another_writer_holds(tmp_path, capsys):
         assert demo.main(["--out", str(tmp_path / "demo"), "--inprocess", "--trials", "1"]) == 2
     (line,) = _err_lines(capsys)
     assert f"PID {os.getpid()} on host {socket.gethostname()}" in line, line
+
+
+def test_an_unwritable_out_a_step_limit_out_of_range_and_a_disk_too_small_to_record_are_one_line(tmp_path, capsys):
+    from small_disk import small_tmpfs
+
+    f = _sweep_file(tmp_path)
+    (tmp_path / "a_file").write_text("x")
+    assert _sweep(f, tmp_path / "a_file" / "out") == 2  # its folder cannot be made: one line, no traceback
+    (line,) = _err_lines(capsys)
+    assert "cannot write the folder's lock file" in line and "a_file" in line
+    assert _sweep(_sweep_file(tmp_path, max_steps=10**20), tmp_path / "big") == 2
+    (line,) = _err_lines(capsys)
+    assert "max_steps" in line and "[1, 1000000000]" in line
+    with small_tmpfs(tmp_path / "tiny_disk", 600 * 1024) as disk:  # under a recording's 1 MiB minimum
+        assert _sweep(_sweep_file(tmp_path, record=True), disk / "o", "--allow-large") == 3
+        (line,) = _err_lines(capsys)
+        assert "bytes free; a recording needs at least" in line
