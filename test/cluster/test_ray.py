@@ -52,9 +52,12 @@ TINY = {"name": "tiny", "tasks": [{"experiment": MC, "variant": "figure6"}], "tr
         "seed": 1996, "batch_runs": 8}
 #: Long enough to be killed in the middle: 8 cells of 8 runs of 20 trials.
 MID = dict(TINY, name="mid", alphas=[0.3, 0.5, 0.7, 0.9, 1.1, 1.3, 1.5, 1.7], runs=8, trials=20)
-#: Long enough for `ray job stop` (a CLI that takes seconds to start) to come mid-sweep: 16 cells of 8 runs
-#: of 40 trials (MID ran in 6.4 s as a job: over before the stop).
-LONG = dict(MID, name="long", alphas=[round(0.2 + 0.1 * k, 1) for k in range(16)], trials=40)
+#: Long enough for `ray job stop` (a CLI that takes seconds to start) to come mid-sweep: 48 cells of 8 runs
+#: of 40 trials (MID ran in 6.4 s as a job: over before the stop; 16 cells were over too on a quiet machine
+#: once the core was 1.9x faster).
+LONG = dict(MID, name="long", lambdas=[0.0, 0.5, 0.9], alphas=[round(0.2 + 0.1 * k, 1) for k in range(16)],
+            trials=40)
+LONG_RUNS = 3 * 16 * 8
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
            RAY_USAGE_STATS_ENABLED="0")
 CLI = [sys.executable, "-m", "sutton_rl.apps.cli", "sweep"]
@@ -365,7 +368,7 @@ def test_sweeps_submitted_as_ray_jobs_across_three_network_stacks(cluster, files
         end = time.monotonic() + 600
         while _journaled(out) < 8 and time.monotonic() < end and sub.poll() is None:
             time.sleep(0.01)
-        assert sub.poll() is None and _journaled(out) < 128, sub.output()
+        assert sub.poll() is None and _journaled(out) < LONG_RUNS, sub.output()
         res = subprocess.run([*ns.exec_prefix("user"), str(Path(sys.executable).with_name("ray")), "job", "stop",
                               "--address", JOBS, job], env=ENV, capture_output=True, text=True, timeout=120)
         assert res.returncode == 0, res
@@ -376,7 +379,7 @@ def test_sweeps_submitted_as_ray_jobs_across_three_network_stacks(cluster, files
     # The manager's own stop ran, not the handler ray.init installs (it printed "*** SIGTERM received" and died).
     assert "SIGTERM received" not in sub.output(), sub.output()
     stopped_at = _journaled(out)
-    assert 0 < stopped_at < 128, stopped_at
+    assert 0 < stopped_at < LONG_RUNS, stopped_at
     with FolderLock(out, "test"):  # released by the manager (or by the kernel when it was killed)
         pass
     sub = _submit(ns, files["long"], out, tmp_path / "resumed.log")
@@ -384,7 +387,7 @@ def test_sweeps_submitted_as_ray_jobs_across_three_network_stacks(cluster, files
         assert sub.wait(timeout=600) == 0, sub.output()
     finally:
         sub.stop()
-    assert f"{128 - stopped_at} runs run now, {stopped_at} from the journal" in sub.output(), sub.output()
+    assert f"{LONG_RUNS - stopped_at} runs run now, {stopped_at} from the journal" in sub.output(), sub.output()
     _assert_equal_to_fast(out, fast["long"])
 
     # 3. The worker node's raylet is killed while it runs a task: Ray runs that task again on the

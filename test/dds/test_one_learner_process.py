@@ -71,14 +71,13 @@ def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_l
         first.wait(10)
         heir_learner = _learner(heir, tmp_path / "heir.log", TRIALS)
         children += [a, b, heir_learner]
-        killed_trials = len(summaries[heir])
-        listed_dead = None  # did the observer still list the killed learner when the heir's run began?
+        listed_dead = None  # did the observer still list the killed learner when the heir's first trial ended?
         end = time.monotonic() + OTHER_LEARNER_WAIT_S + 60
         while any(c.poll() is None for c in (a, b, heir_learner)):
             assert time.monotonic() < end, "\n".join(c.output()[-1500:] for c in (a, b, heir_learner))
             executor.spin_once(timeout_sec=0.05)
-            if listed_dead is None and len(summaries[heir]) > killed_trials:
-                listed_dead = ("learner", heir) in node.get_node_names_and_namespaces()
+            if listed_dead is None and "trial 0:" in heir_learner.output():  # its own log: the first one's
+                listed_dead = ("learner", heir) in node.get_node_names_and_namespaces()  # summaries trail
     finally:
         stop_all(children)
         executor.shutdown()
@@ -100,4 +99,7 @@ def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_l
     assert heir_learner.returncode == 0, out
     assert listed_dead, "the killed learner had left the observer's graph before the heir's run began"
     assert "another learner" not in out, out
-    assert summaries[heir][killed_trials:] == list(range(TRIALS)), (summaries[heir], out)
+    # The heir's trials come last, whole (the killed learner's summaries, still in flight at its
+    # kill, arrive before them: the observer spins only in the loop above).
+    assert summaries[heir][-TRIALS:] == list(range(TRIALS)), (
+        summaries[heir], out)

@@ -27,7 +27,7 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize(("args", "want"), [
     (("learner", "--ros-args", "-p", "lambda:=2.0"), "sutton-rl learner: lambda = 2.0 is invalid: a number in [0, 1]"),
-    (("learner", "--ros-args", "-p", "alpha:=nan"), "sutton-rl learner: alpha = nan is invalid: a number in [0, 100]"),
+    (("learner", "--ros-args", "-p", "alpha:=nan"), "sutton-rl learner: alpha = nan is invalid: a number in (0, 100]"),
     (("plant", "--ros-args", "-p", "seed:=-5"), "sutton-rl plant: seed = -5 is invalid: an integer in [0, "),
 ], ids=["lambda", "alpha-nan", "plant-seed"])
 def test_a_bad_parameter_is_one_line_exit_2(args, want):
