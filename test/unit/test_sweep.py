@@ -79,7 +79,7 @@ BAD = {
     "unknown variant": (_base(tasks=_task(variant="figure9")), ["variant", "figure9", "figure6"]),
     "missing experiment file": (_base(tasks=_task(experiment="nope.yaml")), ["experiment", "nope.yaml"]),
     "missing step cap": (_without(_base(), "max_steps"), ["max_steps", "required"]),
-    "step cap zero": (_base(max_steps=0), ["max_steps", "0", ">= 1"]),
+    "step cap zero": (_base(max_steps=0), ["max_steps", "0", "[1, 1000000000]"]),
     "missing runs": (_without(_base(), "runs"), ["runs", "required"]),
     "first_n above trials": (_base(first_n=10), ["first_n", "10", "trials = 4"]),
     "unknown measure": (_base(measure="time"), ["measure", "time", "cost"]),
