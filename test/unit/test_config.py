@@ -74,7 +74,7 @@ def test_paper_settings():
         ({"agent": {"epsilon": 2}}, "agent.epsilon", r"\[0, 1\]"),
         ({"agent": {"trace": "dutch"}}, "agent.trace", "accumulate"),
         ({"task": {"name": "cartpole"}}, "task.name", "mountain_car"),
-        ({"task": {"max_steps": 0}}, "task.max_steps", "in [1, 1000000000]"),
+        ({"task": {"max_steps": 0}}, "task.max_steps", r"in \[1, 1000000000\]"),
         ({"agent": {"tiles": {"tilings": [{"dims": [0, 2], "intervals": 9, "count": 10}]}}},
          r"tilings\[\]\.dims", "dimensions 0..1"),
         ({"agent": {"tiles": {"low": [-1.2, -0.07, 0.0]}}}, "tiles.low", "2 numbers, one per observation dimension"),
