@@ -42,8 +42,8 @@ class WriteFailed(OSError):
 
 
 def free_bytes(path: str | os.PathLike[str]) -> int | None:
-    """Free bytes (for an unprivileged writer) of the file system holding ``path``, or ``None``."""
-    p = Path(path)
+    """Free bytes (for an unprivileged writer) of the file system that holds (or will hold) ``path``, or ``None``."""
+    p = Path(path).absolute()
     for candidate in (p, *p.parents):
         try:
             return shutil.disk_usage(candidate).free

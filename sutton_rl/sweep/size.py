@@ -10,10 +10,9 @@ and refused before :func:`~sutton_rl.sweep.plan.plan` would try to hold it.  The
 from __future__ import annotations
 
 import os
-import shutil
 from dataclasses import dataclass
-from pathlib import Path
 
+from sutton_rl.files import free_bytes
 from sutton_rl.sweep.spec import SweepConfig
 from sutton_rl_env.registry import PLANTS
 
@@ -93,22 +92,11 @@ def free_memory() -> int | None:
     return None
 
 
-def free_disk(path: str | os.PathLike[str]) -> int | None:
-    """Free bytes of the file system that holds (or will hold) ``path``."""
-    p = Path(path).absolute()
-    for candidate in (p, *p.parents):
-        try:
-            return shutil.disk_usage(candidate).free
-        except OSError:
-            continue
-    return None
-
-
 def refusal(size: SweepSize, out: str | os.PathLike[str], memory: int | None = None,
             disk: int | None = None) -> str | None:
     """Why the sweep is too large to start (one line naming :data:`OVERRIDE`), or None."""
     memory = free_memory() if memory is None else memory
-    disk = free_disk(out) if disk is None else disk
+    disk = free_bytes(out) if disk is None else disk
     if size.cells > MAX_CELLS:
         why = f"{size.cells:,} cells is more than the limit of {MAX_CELLS:,}"
     elif size.runs > MAX_RUNS:
