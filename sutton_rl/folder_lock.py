@@ -63,6 +63,12 @@ class FolderLock:
             raise WriteFailed(describe_failure(self.path, "the folder's lock file", exc)) from None
         self._fh: IO[str] | None = fh
 
+    def fileno(self) -> int:
+        """The lock file's descriptor: a child that inherits it holds the lock with us (until it exits)."""
+        if self._fh is None:
+            raise ValueError(f"the lock on {self.directory} is released")
+        return self._fh.fileno()
+
     @property
     def held(self) -> bool:
         """True until :meth:`close`."""

@@ -140,10 +140,10 @@ def main(argv: list[str] | None = None) -> int:
     except FolderBusy as exc:
         print(f"sutton-rl demo: {exc}", file=sys.stderr)
         return 2
-    return ended_in_order(out, lambda stop: _demo(args, out, stop))
+    return ended_in_order(out, lambda stop: _demo(args, out, stop, _folder_lock.fileno()))
 
 
-def _demo(args: argparse.Namespace, out: Path, stop: StopSignals) -> int:
+def _demo(args: argparse.Namespace, out: Path, stop: StopSignals, folder_fd: int) -> int:
     """The demo proper, once its options are checked and its folder is ours."""
     exp = _experiment(args)
     print(f"sutton_rl demo: {exp.task.name}, {args.trials} trials, seed {args.seed}, Sarsa(lambda) "
@@ -167,7 +167,8 @@ def _demo(args: argparse.Namespace, out: Path, stop: StopSignals) -> int:
         return 0
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     t = time.perf_counter()  # run_graph picks the ROS domain: one no other node on this machine uses
-    steps, ended = run_graph(exp, args, out, stop)
+    # The children hold the folder's lock with us: a SIGKILLed demo's recorder still writes into it.
+    steps, ended = run_graph(exp, args, out, stop, keep_fds=(folder_fd,))
     wall = time.perf_counter() - t
     _print_curve(steps, ended, "plant + learner over DDS")
     print(f"  {steps.sum()} steps in {wall:.1f} s (including process start-up)")

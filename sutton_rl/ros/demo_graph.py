@@ -146,17 +146,18 @@ def choose_domain() -> DomainLock:
     return lock
 
 
-def run_graph(exp: ExperimentConfig, args: Any, out: Path,
-              stop: StopSignals | None = None) -> tuple[np.ndarray, np.ndarray]:
+def run_graph(exp: ExperimentConfig, args: Any, out: Path, stop: StopSignals | None = None,
+              keep_fds: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
     """Plant + learner + recorder as processes over DDS; returns (steps, ended) per trial.
 
     ``args``: the demo's options (``seed``, ``trials``, ``timeout``).  The processes run in
     a domain of the demo's own (:func:`choose_domain`), held until they are gone.  ``stop``:
     the caller's signal handling, whose signals are put off while the processes are started
-    and stopped (see the module docstring).
+    and stopped (see the module docstring).  ``keep_fds``: more descriptors the processes inherit
+    (the demo's folder lock: held until the last of them has exited, as the domain's is).
     """
     with choose_domain() as lock:
-        return _run_graph(exp, args, out, lock, stop)
+        return _run_graph(exp, args, out, lock, stop, keep_fds)
 
 
 def _held(stop: StopSignals | None) -> AbstractContextManager[None]:
@@ -164,7 +165,7 @@ def _held(stop: StopSignals | None) -> AbstractContextManager[None]:
 
 
 def _run_graph(exp: ExperimentConfig, args: Any, out: Path, lock: DomainLock,
-               stop: StopSignals | None) -> tuple[np.ndarray, np.ndarray]:
+               stop: StopSignals | None, keep_fds: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
     task, seed, trials = exp.task.name, args.seed, args.trials
     cfg = str(find_config(f"{task}.yaml"))
     rec_dir = out / "mcap"
@@ -189,7 +190,8 @@ def _run_graph(exp: ExperimentConfig, args: Any, out: Path, lock: DomainLock,
     try:
         with _held(stop):  # all three or none: a signal now is raised once they are started
             for name in ("recorder", "learner", "plant"):
-                procs[name] = start(cmds[name], out / f"{name}.log", die_with_parent=True, pass_fds=(lock.fileno(),))
+                procs[name] = start(cmds[name], out / f"{name}.log", die_with_parent=True,
+                                    pass_fds=(lock.fileno(), *keep_fds))
         print(f"processes: plant (pid {procs['plant'].pid}), learner (pid {procs['learner'].pid}), "
               f"recorder (pid {procs['recorder'].pid}); ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, logs in {out}/")
         wait_for_graph(node, executor, procs, out)

@@ -114,6 +114,19 @@ def _wait_learning(demo: Child, out: Path) -> tuple[dict[str, int], int]:
         time.sleep(0.05)
 
 
+def _folder_free(out: Path) -> bool:
+    """Whether the demo's output folder lock (``sutton_rl.lock``, an flock) could be taken now (then released)."""
+    import fcntl
+
+    with open(out / "sutton_rl.lock", "a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return False
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        return True
+
+
 @pytest.mark.requires_ros
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGKILL],
                          ids=lambda s: signal.Signals(s).name)
@@ -146,9 +159,11 @@ def test_a_signalled_demo_takes_its_processes_and_keeps_its_domain_until_they_ar
         end = time.monotonic() + END_S
         while True:
             # First the lock and the demo, then its processes: one alive now was alive then.
-            free, demo_gone = DomainLock.is_free(dom), demo.poll() is not None
+            free, folder_free = DomainLock.is_free(dom), _folder_free(out)
+            demo_gone = demo.poll() is not None
             living = alive()
             assert not (free and living), f"the domain lock was free while the {living} still ran"
+            assert not (folder_free and living), f"the folder's lock was free while the {living} still wrote into it"
             assert not (demo_gone and living and sig != signal.SIGKILL), f"the demo exited before its {living}"
             if demo_gone and not living:
                 break
