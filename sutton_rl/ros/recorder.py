@@ -354,9 +354,20 @@ class RecorderNode(Node):
             self._take(tap, DRAIN_MAX - 1)
 
     def _poll(self) -> None:
-        """The poll timer (wall time): take what is queued on every raw subscription, up to DRAIN_MAX each."""
+        """The poll timer (wall time): take what is queued on every raw subscription, up to DRAIN_MAX each.
+
+        A trial's summary and trajectory are taken one of each in turn, in the order the learner
+        publishes them, so that the trajectory (which closes the chunk) closes it on its own
+        trial's summary: a kill between two chunks never leaves a summary without its trajectory.
+        """
+        trial = [t for t in self._taps.values() if t.kind in (_SUMMARY, _TRAJECTORY)]
+        trial.sort(key=lambda t: t.kind != _SUMMARY)
         for tap in self._taps.values():
-            self._take(tap, DRAIN_MAX)
+            if tap not in trial:
+                self._take(tap, DRAIN_MAX)
+        for _ in range(DRAIN_MAX):
+            if not sum(self._take(tap, 1) for tap in trial):
+                break
 
     def _take(self, tap: _Tap, limit: int) -> int:
         """Take and record up to ``limit`` messages queued on ``tap``'s subscription; returns how many."""

@@ -71,13 +71,13 @@ def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_l
         first.wait(10)
         heir_learner = _learner(heir, tmp_path / "heir.log", TRIALS)
         children += [a, b, heir_learner]
-        listed_dead = None  # did the observer still list the killed learner when the heir's first trial ended?
+        listed_dead = None  # did the observer still list the killed learner when the heir's run began?
         end = time.monotonic() + OTHER_LEARNER_WAIT_S + 60
         while any(c.poll() is None for c in (a, b, heir_learner)):
             assert time.monotonic() < end, "\n".join(c.output()[-1500:] for c in (a, b, heir_learner))
             executor.spin_once(timeout_sec=0.05)
-            if listed_dead is None and "trial 0:" in heir_learner.output():  # its own log: the first one's
-                listed_dead = ("learner", heir) in node.get_node_names_and_namespaces()  # summaries trail
+            if listed_dead is None and "plant found" in heir_learner.output():  # its run began (its own log)
+                listed_dead = ("learner", heir) in node.get_node_names_and_namespaces()
     finally:
         stop_all(children)
         executor.shutdown()
