@@ -19,7 +19,7 @@ import json
 import os
 import socket
 from pathlib import Path
-from typing import IO
+from typing import IO, TypeVar
 
 from sutton_rl.files import WriteFailed, describe_failure
 
@@ -31,7 +31,45 @@ class FolderBusy(RuntimeError):
     """Another process holds the folder's lock (one-line message naming its PID and host)."""
 
 
-class FolderLock:
+_L = TypeVar("_L", bound="HeldLock")
+
+
+class HeldLock:
+    """An flock held on an open file until :meth:`close` (idempotent) or the process ends.
+
+    The one holder of the project's lock files (a folder's, :class:`FolderLock`; a ROS
+    domain's, :class:`sutton_rl.ros.domain.DomainLock`); ``_fh`` is the open file, ``_what``
+    what it locks, for the message of :meth:`fileno` once released.
+    """
+
+    _fh: IO[str] | None
+    _what: str
+
+    def fileno(self) -> int:
+        """The lock file's descriptor: a child that inherits it holds the lock with us (until it exits)."""
+        if self._fh is None:
+            raise ValueError(f"the lock on {self._what} is released")
+        return self._fh.fileno()
+
+    @property
+    def held(self) -> bool:
+        """True until :meth:`close`."""
+        return self._fh is not None
+
+    def close(self) -> None:
+        """Release the lock (idempotent; the kernel releases it anyway when the process ends)."""
+        fh, self._fh = self._fh, None
+        if fh is not None:
+            fh.close()
+
+    def __enter__(self: _L) -> _L:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class FolderLock(HeldLock):
     """An exclusive lock on ``directory`` (created if missing), held until :meth:`close` or the process ends."""
 
     def __init__(self, directory: str | os.PathLike[str], program: str) -> None:
@@ -61,30 +99,8 @@ class FolderLock:
         except OSError as exc:  # e.g. a full disk: the lock is held, but it could not say by whom
             fh.close()
             raise WriteFailed(describe_failure(self.path, "the folder's lock file", exc)) from None
-        self._fh: IO[str] | None = fh
-
-    def fileno(self) -> int:
-        """The lock file's descriptor: a child that inherits it holds the lock with us (until it exits)."""
-        if self._fh is None:
-            raise ValueError(f"the lock on {self.directory} is released")
-        return self._fh.fileno()
-
-    @property
-    def held(self) -> bool:
-        """True until :meth:`close`."""
-        return self._fh is not None
-
-    def close(self) -> None:
-        """Release the lock (idempotent; the kernel releases it anyway when the process ends)."""
-        fh, self._fh = self._fh, None
-        if fh is not None:
-            fh.close()
-
-    def __enter__(self) -> FolderLock:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+        self._fh = fh
+        self._what = str(self.directory)
 
 
 def _describe(text: str) -> str:

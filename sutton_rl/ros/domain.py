@@ -34,6 +34,8 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import IO
 
+from sutton_rl.folder_lock import HeldLock
+
 #: The domain ids taken: 1 … 101 (ROS 2's port-clash-free range on Linux, without 0).
 DOMAIN_MIN, DOMAIN_MAX = 1, 101
 #: Seconds the probe node listens before it says a domain is empty (participant and node
@@ -49,12 +51,13 @@ def lock_dir() -> Path:
     return Path(tempfile.gettempdir()) / "sutton_rl-ros-domains"
 
 
-class DomainLock:
+class DomainLock(HeldLock):
     """An exclusive lock on one domain id, held until :meth:`close` (idempotent) or the process ends."""
 
     def __init__(self, domain: int, fh: IO[str]) -> None:
         self.domain = domain
-        self._fh: IO[str] | None = fh
+        self._fh = fh
+        self._what = f"ROS domain {domain}"
 
     @classmethod
     def try_take(cls, domain: int) -> DomainLock | None:
@@ -81,28 +84,6 @@ class DomainLock:
             return False
         lock.close()
         return True
-
-    def fileno(self) -> int:
-        """The descriptor that holds the lock (to share it with children); ``ValueError`` once released."""
-        if self._fh is None:
-            raise ValueError(f"the lock on ROS domain {self.domain} is released")
-        return self._fh.fileno()
-
-    @property
-    def held(self) -> bool:
-        return self._fh is not None
-
-    def close(self) -> None:
-        """Release the lock (the kernel releases it anyway when the process ends)."""
-        fh, self._fh = self._fh, None
-        if fh is not None:
-            fh.close()
-
-    def __enter__(self) -> DomainLock:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         return f"DomainLock({self.domain}, {'held' if self.held else 'released'})"
