@@ -12,7 +12,7 @@ It reads the plant's endpoints and their QoS from the graph, calls ``reset``, wa
 mode), drives ``steps`` steps per trial with the ``policy``, and once per run probes the
 plant with actions it must ignore (another trial's or step's, out-of-range, malformed)
 and with an action after a trial's end.  This node only records what it sees
-(:class:`sutton_rl.conformance.Observations`); :func:`sutton_rl.conformance.judge` decides.
+(:class:`sutton_rl.plant_observations.Observations`); :func:`sutton_rl.conformance.judge` decides.
 
 The check is a generator: each ``yield`` is a wait (a condition and a deadline), so the
 whole run is spun by :func:`sutton_rl.ros.main.run_node` in short slices and a signal
@@ -45,23 +45,23 @@ from std_msgs.msg import Float64MultiArray, Int64MultiArray
 from std_srvs.srv import Trigger
 
 from sutton_rl import contract
-from sutton_rl.conformance import (
+from sutton_rl.conformance import failed, judge, report
+from sutton_rl.plant_observations import (  # noqa: F401 - CheckConfig re-exported
     CONFIRM,
     DRIVE,
     LOCKSTEP,
+    POLICIES,
     PROBE,
+    RANGES,
     REALTIME,
+    CheckConfig,
     Endpoint,
     Msg,
     Observations,
     Probe,
     ResetCall,
     Sent,
-    failed,
-    judge,
-    report,
 )
-from sutton_rl.plant_observations import POLICIES, RANGES, CheckConfig  # noqa: F401 - CheckConfig re-exported
 from sutton_rl.ros.main import run_node
 from sutton_rl.ros.params import check_command_line, declare
 from sutton_rl.ros.qos import STEP_QOS
