@@ -21,12 +21,14 @@ differs is where a step's observation comes from:
   learner's action for the current step is commanded at once, and the step completes with
   the first message of every observed topic that arrives after the command.
 
-``reset`` is answered at once with the next trial index; the step-0 state follows when the
-robot's reset service (if any) has answered and every observed topic has spoken since (in
-lock-step mode since the request: a stepped simulator publishes its reset state before it
-answers). A topic silent for ``plant_timeout`` s (wall clock) while the adapter waits on it
-(in real-time mode: at any time during a trial) aborts the trial with one line naming the
-topic: nothing more is published for it, so the learner reports it aborted and resets.
+``reset`` is served once the robot is found (its topics and reset service matched on the
+graph), so a learner waits for a robot started late. It is answered at once with the next
+trial index; the step-0 state follows when the robot's reset service (if any) has answered
+and every observed topic has spoken since (in lock-step mode since the request: a stepped
+simulator publishes its reset state before it answers). A topic silent for ``plant_timeout``
+s (wall clock) while the adapter waits on it (in real-time mode: at any time during a trial)
+aborts the trial with one line naming the topic: nothing more is published for it, so the
+learner reports it aborted and resets.
 A user's reward function that raises aborts the trial with its message; the node lives.
 """
 
@@ -65,6 +67,8 @@ WATCH_PERIOD_S = 0.05
 ROBOT_SETTLE_S = 0.5
 #: At most one warning per topic in this many seconds for a message the paths cannot read.
 WARN_PERIOD_S = 2.0
+#: While the robot is not found, what is missing is logged at most once in this many seconds.
+ROBOT_WAIT_LOG_S = 5.0
 
 
 def interface_class(type_name: str) -> Any:
@@ -119,6 +123,33 @@ class AdapterNode(PlantNode):
     def _make_core(self, state_buf: array, reward_buf: array) -> TrialCore:
         return AdapterCore(self._config, state_buf, reward_buf)
 
+    def _serve_reset(self) -> None:
+        """None: ``reset`` is served once the robot is on the graph (:meth:`_look_for_robot`).
+
+        Until then a learner or check-plant finds no plant and waits, rather than calling a
+        reset the adapter cannot pass on: the robot may be started after the adapter, or be
+        seconds from being discovered.
+        """
+        return None
+
+    def _serving(self) -> str:
+        return f"serving {self.resolve_topic_name('reset')} once the robot is found"
+
+    def _look_for_robot(self, now: float) -> None:
+        """Serve ``reset`` once every robot topic and the reset service are matched; until then say what is not."""
+        missing = [f"no publisher of {sub.topic_name}" for sub in self._robot_subs if sub.get_publisher_count() == 0]
+        missing += [f"no subscriber of {pub.topic_name}" for pub in self._robot_pubs.values()
+                    if pub.get_subscription_count() == 0]
+        if self._reset_client is not None and not self._reset_client.service_is_ready():
+            missing.append(f"no {self.resolve_service_name(self._reset_client.srv_name)} service")
+        if not missing:
+            self._srv_reset = super()._serve_reset()
+            self.get_logger().info(f"robot found: serving {self.resolve_topic_name('reset')}")
+        elif now - self._waiting_logged >= ROBOT_WAIT_LOG_S:
+            self._waiting_logged = now
+            self.get_logger().info(f"waiting for the robot ({', '.join(missing)}; a QoS that does not match "
+                                   f"counts as none: docs/ROBOTS.md)")
+
     def _describe(self) -> str:
         c = self._config
         reset = f"reset by {c.reset.service} ({c.reset.type})" if c.reset else "no reset service"
@@ -151,6 +182,7 @@ class AdapterNode(PlantNode):
             self._reset_srv_type = interface_class(c.reset.type)
             self._reset_client = self.create_client(self._reset_srv_type, c.reset.service)
         self._reset_ready_since = math.inf
+        self._waiting_logged = -math.inf
         self._watch = self.create_timer(WATCH_PERIOD_S, self._on_watch, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # -- robot side -------------------------------------------------------------------
@@ -269,13 +301,17 @@ class AdapterNode(PlantNode):
         if self._reset_client is not None:
             ready = self._reset_client.service_is_ready()
             self._reset_ready_since = min(self._reset_ready_since, now) if ready else math.inf
+        if self._srv_reset is None:
+            self._look_for_robot(now)
+            return
         if p is not None:
             if p.marks is None:
                 self._call_robot_reset()
                 if now - p.since > c.plant_timeout:
                     state = "did not answer" if p.called else "was not available"
+                    name = self.resolve_service_name(self._reset_client.srv_name)
                     self._abort(f"no start state for trial {p.trial}: the robot's reset service "
-                                f"{self._reset_client.srv_name} {state} within {c.plant_timeout:g} s (plant_timeout)")
+                                f"{name} {state} within {c.plant_timeout:g} s (plant_timeout)")
                 return
             waiting = [a for a, m in p.marks.items() if self._count[a] <= m]
         elif self._core.running and c.mode == "realtime":

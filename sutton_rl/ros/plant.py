@@ -146,7 +146,7 @@ class PlantNode(Node):
         # a flood: stale or malformed actions cannot push the learner's out (docs/TOPICS.md).
         self._sub_action = self.create_subscription(Int64MultiArray, "action", on_action,
                                                     ACTION_READER_QOS, raw=True)
-        self._srv_reset = self.create_service(Trigger, "reset", self._on_reset)
+        self._srv_reset = self._serve_reset()
         # A plant of another config (the topic adapter's) makes no clock: it follows its robot's.
         clock_dt = getattr(self._config, "clock_dt", 0.0)
         self._sim_clock = SimClock(self, clock_dt) if clock_dt > 0 else None
@@ -158,8 +158,15 @@ class PlantNode(Node):
             timing += f"{clock_dt:g} s a step on {self.resolve_topic_name('clock')}, "
         self.get_logger().info(
             f"plant {self._describe()} ({timing}seed {c.seed}, safe_action {c.safe_action}, "
-            f"max_steps {c.max_steps or 'none'}) serving {self.resolve_topic_name('reset')}"
+            f"max_steps {c.max_steps or 'none'}) {self._serving()}"
         )
+
+    def _serve_reset(self):
+        """The contract's ``reset`` service (the adapter's waits for its robot: None until then)."""
+        return self.create_service(Trigger, "reset", self._on_reset)
+
+    def _serving(self) -> str:
+        return f"serving {self.resolve_topic_name('reset')}"
 
     def _make_core(self, state_buf: array, reward_buf: array) -> TrialCore:
         """The trial logic this node serves, writing into the outgoing messages' buffers."""

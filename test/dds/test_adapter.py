@@ -12,7 +12,8 @@
   trial's steps those of the in-process runner's mountain car with the same seed (the
   stand-in draws the plant node's start states), so nothing is lost or reordered on the way;
 * a reward function that raises and a robot topic that stops mid-trial each abort that
-  trial (one line naming the function or the topic), and the run goes on;
+  trial (one line naming the function or the topic), and the run goes on; an adapter started
+  before its robot serves ``reset`` only once the robot is found, so no trial is lost to it;
 * a bad adapter file is refused in one line (exit 2).
 """
 
@@ -21,6 +22,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -70,19 +72,38 @@ def _wait_for(proc, text: str, timeout: float = 120.0) -> None:
         time.sleep(0.1)
 
 
-def _learn(tmp: Path, name: str, config: Path, robot_params: list[str], learner_params: list[str], trials: int):
-    """Start the stand-in, then run the adapter + learner pair for ``trials`` trials; (PairRun, robot log)."""
+def _learn(tmp: Path, name: str, config: Path, robot_params: list[str], learner_params: list[str], trials: int,
+           robot_late: bool = False):
+    """Run the stand-in and the adapter + learner pair for ``trials`` trials; (PairRun, robot log).
+
+    ``robot_late``: the stand-in is started only once the adapter logs that it is waiting for it
+    (otherwise at once, and both take seconds to come up).
+    """
     ns = f"/adapter_{name}_{os.getpid()}"
     tmp = tmp / name
     tmp.mkdir()
-    robot = start([*ROBOT, *robot_params, "-r", f"__ns:={ns}", "-r", f"/clock:={ns}/clock"], tmp / "robot.log",
-                  env=ENV, cwd=ROOT)
+    robot_cmd = [*ROBOT, *robot_params, "-r", f"__ns:={ns}", "-r", f"/clock:={ns}/clock"]
+    robots, done = [], threading.Event()
+
+    def start_robot() -> None:
+        log = tmp / "plant.log"
+        while robot_late and not done.wait(0.1):
+            if log.exists() and "waiting for the robot (" in log.read_text():
+                break
+        if not done.is_set():
+            robots.append(start(robot_cmd, tmp / "robot.log", env=ENV, cwd=ROOT))
+
+    thread = threading.Thread(target=start_robot)
+    thread.start()
     try:
         run = run_pair(tmp, ns, _adapter(config, "-r", f"/clock:={ns}/clock"),
                        ["-p", "config_file:=standin_mountain_car.yaml", *learner_params], trials, timeout=300)
     finally:
-        stop_all([robot])
-    return run, robot.output()
+        done.set()
+        thread.join()
+        stop_all(robots)
+    assert robots, "the stand-in was never started"
+    return run, robots[0].output()
 
 
 def test_check_plant_passes_the_adapter_lockstep_and_realtime(tmp_path):
@@ -146,12 +167,15 @@ def test_the_learner_learns_the_standin_through_the_adapter(tmp_path, monkeypatc
 
 def test_a_raising_reward_and_a_silent_topic_abort_their_trial_and_the_run_goes_on(tmp_path, monkeypatch):
     """Trial 0: the reward function raises at step 30; trial 1: joint_states stops at its step ~30 (the
-    stand-in's physics step 60). Each is aborted with one line naming it; trials 2 and 3 run."""
+    stand-in's physics step 60). Each is aborted with one line naming it; trials 2 and 3 run. The stand-in
+    is started after the adapter, which waits for it."""
     monkeypatch.setenv("PYTHONPATH", ENV["PYTHONPATH"])
     config = _adapter_file(tmp_path, "faults", reward={"function": "standin_reward:raises_once"}, goal=None,
                            plant_timeout=1.0)
     run, robot_log = _learn(tmp_path, "faults", config, ["-p", "silent_step:=60"],
-                            ["-p", "max_steps:=100", "-p", "plant_timeout:=2.5"], 4)
+                            ["-p", "max_steps:=100", "-p", "plant_timeout:=2.5"], 4, robot_late=True)
+    # The adapter came up first: it served reset only once the robot was found, so no trial was lost to it.
+    assert "robot found: serving" in run.plant_log and "no start state" not in run.plant_log, run.plant_log[-3000:]
     assert run.ends[:2] == [END_ABORTED, END_ABORTED], (run.ends, run.plant_log[-3000:])
     assert set(run.ends[2:]) <= {END_GOAL, END_TRUNCATED} and min(run.steps[2:]) > 0, run.ends
     assert "trial 0 aborted at step 29: reward function standin_reward:raises_once raised RuntimeError: " \

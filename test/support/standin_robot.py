@@ -82,6 +82,8 @@ class StandInRobot(Node):
         if self.mode == "free":
             self.create_timer(self.dt / speed, self.physics_step)
         self.publish()
+        # This process takes seconds to import and load its kernels: its log says when it is up.
+        self.get_logger().info(f"standin_robot ready: {self.mode}, dt {self.dt:g} s")
 
     def publish(self) -> None:
         stamp = Time(sec=self.sim_ns // 10**9, nanosec=self.sim_ns % 10**9)
