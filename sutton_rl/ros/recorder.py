@@ -64,7 +64,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSCompatibility, QoSProfile, qos_check_compatible
 from std_msgs.msg import String
 
 from sutton_rl import contract
@@ -94,6 +94,8 @@ DRAIN_MAX = 256
 #: Seconds between two polls of the raw subscriptions (wall-time stamps, see RecorderNode):
 #: at 6,400 steps/s about 130 messages a topic, far below the queue of RECORDER_STEP_DEPTH.
 POLL_PERIOD = 0.02
+#: Seconds between two looks at the polled topics' publishers (an incompatible one is logged).
+PUBLISHER_CHECK_PERIOD = 1.0
 #: Longest the drain at shutdown goes on while messages keep coming (a pair still running).
 DRAIN_TIMEOUT_S = 2.0
 #: History depth requested from the publishers of a topic outside the contract.
@@ -288,6 +290,9 @@ class RecorderNode(Node):
         self._flush_timer = self.create_timer(self.config.flush_period, self.recording.flush)
         self._poll_timer = None if self._polled is None else self.create_timer(
             POLL_PERIOD, self._poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._judged: set[bytes] = set()  # publishers' endpoint gids _check_publishers has looked at
+        self._check_timer = None if self._polled is None else self.create_timer(
+            PUBLISHER_CHECK_PERIOD, self._check_publishers, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._discover()
         self.get_logger().info(f"recording {sorted(s.name for s in self.config.topics)} to {self.recording.path}")
@@ -306,12 +311,10 @@ class RecorderNode(Node):
         except ValueError as exc:
             self.get_logger().error(f"topic {name}: {exc}; not recorded")
             return
+        # Polled, its QoS event handlers (in its callback group) are not waited on either:
+        # _check_publishers logs what they would.
         sub = self.create_subscription(cls, name, lambda data, info, key=name: self._on_message(key, data, info),
                                        profile, raw=True, callback_group=self._polled)
-        if self._polled is not None:  # its QoS events (an incompatible publisher is logged) are still waited on
-            for handler in sub.event_handlers:
-                handler.callback_group = self.default_callback_group
-                self.default_callback_group.add_entity(handler)
         self._subs[name] = sub
         topic = sub.topic_name
         self._types[topic] = normalize_type(type_name)
@@ -344,6 +347,29 @@ class RecorderNode(Node):
         self._waiting = still
         if not still and self._discovery is not None:
             self._discovery.cancel()
+
+    def _check_publishers(self) -> None:
+        """Warn once of each publisher of a polled topic whose messages cannot reach this recorder.
+
+        rclpy's default QoS event callbacks would say it, but an event in the wait set wakes a
+        Fast DDS wait set on every message (measured: ~900 empty wake-ups a second at 2,800
+        steps/s, most of the recorder's CPU), so the graph is looked at instead.
+        """
+        for tap in self._taps.values():
+            for info in self.get_publishers_info_by_topic(tap.topic):
+                gid = bytes(info.endpoint_gid)
+                if gid in self._judged:
+                    continue
+                self._judged.add(gid)
+                who = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                if normalize_type(info.topic_type) != tap.type_name:
+                    why = f"publishes {info.topic_type}, recorded as {tap.type_name}"
+                else:
+                    compatible, reason = qos_check_compatible(info.qos_profile, tap.sub.qos_profile)
+                    if compatible != QoSCompatibility.ERROR:
+                        continue
+                    why = f"offers an incompatible QoS ({reason.removeprefix('ERROR: ').strip().rstrip(';')})"
+                self.get_logger().warning(f"publisher of {tap.topic} in {who} {why}: its messages are not recorded")
 
     def _on_message(self, key: str, data: bytes, info: dict[str, int]) -> None:
         """The executor's callback (simulated time): record the message, then what is queued behind it."""

@@ -401,7 +401,7 @@ def test_raw_subscriptions_are_polled_unless_stamped_by_sim_time(tmp_path, sim_t
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from sutton_rl.ros.recorder import POLL_PERIOD, RecorderNode
+    from sutton_rl.ros.recorder import POLL_PERIOD, PUBLISHER_CHECK_PERIOD, RecorderNode
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -413,11 +413,60 @@ def test_raw_subscriptions_are_polled_unless_stamped_by_sim_time(tmp_path, sim_t
         assert len(raw) == len(rec.config.topics)
         assert [ex.can_execute(s) for s in raw] == [sim_time] * len(raw)
         assert ex.can_execute(rec._run_sub)  # run_config is no raw subscription: a callback
-        polls = [t for t in rec.timers if t.timer_period_ns == int(POLL_PERIOD * 1e9)]
-        assert len(polls) == (0 if sim_time else 1)
-        # The QoS events of a polled subscription (an incompatible publisher is logged) are still waited on.
-        assert all(ex.can_execute(h) for s in raw for h in s.event_handlers)
+        polls = [t for t in rec.timers if t.callback == rec._poll]
+        assert len(polls) == (0 if sim_time else 1) and all(t.timer_period_ns == int(POLL_PERIOD * 1e9) for t in polls)
+        # Nor their QoS events (a Fast DDS wait set holding one wakes on every message):
+        # _check_publishers logs an incompatible publisher instead.
+        assert all(ex.can_execute(h) for s in raw for h in s.event_handlers) == sim_time
+        assert any(s.event_handlers for s in raw)
+        checks = [t for t in rec.timers if t.callback == rec._check_publishers]
+        assert len(checks) == (0 if sim_time else 1) and all(
+            t.timer_period_ns == int(PUBLISHER_CHECK_PERIOD * 1e9) for t in checks)
         rec.destroy_node()
         ex.shutdown()
     finally:
         rclpy.shutdown(context=ctx)
+
+
+@pytest.mark.requires_ros
+def test_a_publisher_the_polled_recorder_cannot_hear_is_named_once(tmp_path, capfd):
+    """A best-effort ``state`` publisher (the recorder reads it reliable) and a ``reward`` of another type:
+    each named in one warning, once, as rclpy's QoS event callbacks would (those are not waited on)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64MultiArray, String
+
+    from sutton_rl.ros.recorder import PUBLISHER_CHECK_PERIOD, RecorderNode
+
+    ctx, ctx2 = rclpy.Context(), rclpy.Context()  # two participants: one may not hold two types of a topic
+    rclpy.init(context=ctx)
+    rclpy.init(context=ctx2)
+    try:
+        rec = RecorderNode(context=ctx, namespace="/poll2", parameter_overrides=[
+            Parameter("directory", value=str(tmp_path))])
+        other = rclpy.create_node("talker", namespace="/poll2", context=ctx2)
+        other.create_publisher(Float64MultiArray, "state", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        other.create_publisher(String, "reward", 1)
+        other.create_publisher(Float64MultiArray, "action_applied", 1)  # not recorded: no line
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(rec)
+        deadline = time.monotonic() + 10 * PUBLISHER_CHECK_PERIOD
+        while len(rec._judged) < 2 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.1)
+        for _ in range(int(2 * PUBLISHER_CHECK_PERIOD / 0.1)):  # a second look says nothing more
+            ex.spin_once(timeout_sec=0.1)
+        rec.close()
+        ex.shutdown()
+        other.destroy_node()
+        err = capfd.readouterr().err
+        lines = [line for line in err.splitlines() if "its messages are not recorded" in line]
+        assert len(lines) == 2, err
+        assert "publisher of /poll2/state in /poll2/talker offers an incompatible QoS (Best effort publisher and " \
+               "reliable subscription)" in lines[0] + lines[1], lines
+        assert "publisher of /poll2/reward in /poll2/talker publishes std_msgs/msg/String, recorded as " \
+               "std_msgs/msg/Float64MultiArray" in lines[0] + lines[1], lines
+    finally:
+        rclpy.shutdown(context=ctx)
+        rclpy.shutdown(context=ctx2)
