@@ -2,7 +2,8 @@
 # venv). `make demo` runs the demo, `make test` the test suite + lint.
 #
 #   make demo        set up .venv, then run `sutton-rl demo` (extra args: ARGS=...)
-#   make test        set up .venv, then ruff + pytest (extra args: PYTEST_ARGS=...)
+#   make test        set up .venv, then ruff + pytest: in-process tests on 2 cores, then the DDS and cluster
+#                    ones in one process (extra args: PYTEST_ARGS=...)
 #   make test-fast   ruff + every test but the multi-process DDS and Ray cluster ones (test/dds, test/cluster)
 #                    and the slow ones below, on 2 cores (pytest-xdist; FAST_JOBS=N, 0: in one process)
 #                    slow (make test runs them; seconds of waiting or compiling each):
@@ -84,14 +85,18 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
-# ruff first, pytest last (so its summary closes the output); fail if either fails.
-# make test runs every test in one process: the DDS tests are timed on 2 cores, and they
-# are most of its time; make test-fast runs the rest on both cores (--dist loadgroup: the
-# tests of a module that makes a fixture for all of them run in one worker, test/conftest.py).
+# ruff first, pytest last (so its summary closes the output); fail if any fails.
+# make test runs every test in two passes: the in-process ones (unit, ros, install, golden)
+# on both cores as make test-fast does (--dist loadgroup: the tests of a module that makes a
+# fixture for all of them run in one worker, test/conftest.py), then the multi-process DDS
+# and cluster ones in one process: they are timed on 2 cores, and they are most of its time.
+# A pass that selects no test (exit 5, PYTEST_ARGS naming tests of the other) is no failure.
 test: $(STAMP)
 	@rc=0; \
 	$(BIN)/ruff check . || rc=1; \
-	$(PYTEST) -q test $(PYTEST_ARGS) || rc=$$?; \
+	$(PYTEST) -q test -m "not dds and not cluster" -n $(FAST_JOBS) --dist loadgroup $(PYTEST_ARGS) \
+	    || { s=$$?; [ $$s -eq 5 ] || rc=$$s; }; \
+	$(PYTEST) -q test -m "dds or cluster" $(PYTEST_ARGS) || { s=$$?; [ $$s -eq 5 ] || rc=$$s; }; \
 	exit $$rc
 
 test-fast: $(STAMP)

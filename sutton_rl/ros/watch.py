@@ -42,7 +42,6 @@ from pathlib import Path
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
@@ -369,9 +368,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except WatchUnavailable as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 2
-    from sutton_rl.ros.main import run_node
+    from rclpy.experimental import EventsExecutor
 
-    return run_node(PROG, args, lambda ctx: WatchNode(context=ctx), SingleThreadedExecutor,
+    from sutton_rl.ros.main import run_node
+    from sutton_rl.ros.plant import spin_slice
+
+    return run_node(PROG, args, lambda ctx: WatchNode(context=ctx), EventsExecutor, spin=spin_slice,
                     errors=(ConfigError, WatchUnavailable))
 
 

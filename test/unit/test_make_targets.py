@@ -58,9 +58,11 @@ def test_make_help_names_no_test_that_is_not_slow():
     assert named == set(_slow_tests()), named ^ set(_slow_tests())
 
 
-def test_make_test_runs_every_test_and_test_fast_leaves_out_dds_cluster_and_slow():
+def test_make_test_runs_every_test_in_two_passes_and_test_fast_leaves_out_dds_cluster_and_slow():
     full, fast = _recipe("test"), _recipe("test-fast")
-    assert re.search(r"\$\(PYTEST\) -q test \$\(PYTEST_ARGS\)", full) and " -m " not in full, full
+    # Two passes whose markers split the suite: nothing is in both, nothing in neither.
+    assert re.findall(r'\$\(PYTEST\) -q test -m "([^"]*)"', full) == ["not dds and not cluster", "dds or cluster"], full
+    assert "-n $(FAST_JOBS)" in full.split("dds or cluster")[0] and full.count("$(PYTEST_ARGS)") == 2, full
     m = re.search(r'-m "([^"]*)"', fast)
     assert m and set(re.findall(r"not (\w+)", m.group(1))) == {"dds", "cluster", "slow"}, fast
     assert "-n $(FAST_JOBS)" in fast and "--dist loadgroup" in fast, fast
