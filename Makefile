@@ -90,13 +90,16 @@ lint: $(STAMP)
 # on both cores as make test-fast does (--dist loadgroup: the tests of a module that makes a
 # fixture for all of them run in one worker, test/conftest.py), then the multi-process DDS
 # and cluster ones in one process: they are timed on 2 cores, and they are most of its time.
-# A pass that selects no test (exit 5, PYTEST_ARGS naming tests of the other) is no failure.
+# One pass that selects no test (exit 5: PYTEST_ARGS naming tests of the other) is no failure;
+# both is (5). An interrupted or misused pytest (exit 2, e.g. Ctrl-C) ends make test at once.
 test: $(STAMP)
-	@rc=0; \
+	@rc=0; none=0; \
+	passed() { s=$$1; if [ $$s -eq 2 ]; then exit 2; elif [ $$s -eq 5 ]; then none=$$((none + 1)); \
+	    elif [ $$s -ne 0 ]; then rc=$$s; fi; }; \
 	$(BIN)/ruff check . || rc=1; \
-	$(PYTEST) -q test -m "not dds and not cluster" -n $(FAST_JOBS) --dist loadgroup $(PYTEST_ARGS) \
-	    || { s=$$?; [ $$s -eq 5 ] || rc=$$s; }; \
-	$(PYTEST) -q test -m "dds or cluster" $(PYTEST_ARGS) || { s=$$?; [ $$s -eq 5 ] || rc=$$s; }; \
+	$(PYTEST) -q test -m "not dds and not cluster" -n $(FAST_JOBS) --dist loadgroup $(PYTEST_ARGS); passed $$?; \
+	$(PYTEST) -q test -m "dds or cluster" $(PYTEST_ARGS); passed $$?; \
+	[ $$none -lt 2 ] || rc=5; \
 	exit $$rc
 
 test-fast: $(STAMP)

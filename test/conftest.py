@@ -11,8 +11,9 @@
 * Tests by layer, one folder each, marked by their folder: ``unit`` (no ROS),
   ``ros`` (rclpy in-process, a private ``Context``), ``dds`` (several processes over
   DDS), ``install`` (pip/colcon layouts), ``cluster`` (Ray instances and clusters: seconds
-  to start each). ``make test-fast`` runs ``-m "not dds and not cluster and not slow"`` on two
-  cores (pytest-xdist, ``-n 2 --dist loadgroup``); ``make test`` runs every test, in one process.
+  to start each). ``make test`` runs every test: ``-m "not dds and not cluster"`` on two
+  cores, then ``-m "dds or cluster"`` in one process; ``make test-fast`` runs
+  ``-m "not dds and not cluster and not slow"`` on two cores (pytest-xdist, ``-n 2 --dist loadgroup``).
 * ``@pytest.mark.slow`` (pyproject.toml): seconds of waiting or compiling that guard a behaviour
   ``make test`` checks and ``make test-fast`` leaves out; each one is named in ``make help``
   (``test/unit/test_make_targets.py`` checks).

@@ -47,6 +47,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.service import Service
 from std_srvs.srv import Trigger
 
 from sutton_rl.adapter import AdapterCore, RewardFunctionError, read_field, write_field
@@ -54,9 +55,9 @@ from sutton_rl.adapter_config import AdapterConfig, load_adapter_config
 from sutton_rl.core.config import ConfigError
 from sutton_rl.experiment import resolve_config
 from sutton_rl.plant import TrialCore
-from sutton_rl.ros.main import TEARDOWN_TIMEOUT_S, run_node
+from sutton_rl.ros.main import TEARDOWN_TIMEOUT_S, run_node, spin_slice
 from sutton_rl.ros.params import check_command_line, declare
-from sutton_rl.ros.plant import PlantNode, spin_slice
+from sutton_rl.ros.plant import PlantNode
 
 PROG = "sutton-rl adapter"
 #: How often the wall-clock watchdog looks for a silent topic or an unanswered robot reset.
@@ -123,7 +124,7 @@ class AdapterNode(PlantNode):
     def _make_core(self, state_buf: array, reward_buf: array) -> TrialCore:
         return AdapterCore(self._config, state_buf, reward_buf)
 
-    def _serve_reset(self) -> None:
+    def _serve_reset(self) -> Service | None:
         """None: ``reset`` is served once the robot is on the graph (:meth:`_look_for_robot`).
 
         Until then a learner or check-plant finds no plant and waits, rather than calling a

@@ -62,6 +62,7 @@ from sutton_rl.plant_observations import (  # noqa: F401 - CheckConfig re-export
     ResetCall,
     Sent,
 )
+from sutton_rl.ros.discovery import node_known
 from sutton_rl.ros.main import run_node
 from sutton_rl.ros.params import check_command_line, declare
 from sutton_rl.ros.qos import STEP_QOS
@@ -276,7 +277,7 @@ class PlantChecker(Node):
         infos = (self.get_publishers_info_by_topic(n[contract.STATE])
                  + self.get_publishers_info_by_topic(n[contract.REWARD])
                  + self.get_subscriptions_info_by_topic(n[contract.ACTION]))
-        return all(not i.node_name.startswith("_NODE_") for i in infos)
+        return all(node_known(i) for i in infos)
 
     def _graph_complete(self) -> bool:
         now = time.monotonic()

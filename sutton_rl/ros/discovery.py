@@ -22,6 +22,11 @@ from sutton_rl import contract
 MAX_SETTLES = 5
 
 
+def node_known(info: Any) -> bool:
+    """The graph names the node of this endpoint (discovery fills that in a moment after the endpoint)."""
+    return not info.node_name.startswith("_NODE_")
+
+
 def writer_ids(node: Any, topic: str) -> set[bytes]:
     """The endpoint ids (GIDs) of the publishers ``node``'s graph lists on ``topic`` (fully qualified)."""
     return {bytes(i.endpoint_gid) for i in node.get_publishers_info_by_topic(topic)}

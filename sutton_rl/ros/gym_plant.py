@@ -48,9 +48,9 @@ from rclpy.exceptions import ParameterException
 from sutton_rl.core.config import ConfigError
 from sutton_rl.experiment import resolve_config
 from sutton_rl.plant import TrialCore, check_run_fields
-from sutton_rl.ros.main import run_node
+from sutton_rl.ros.main import run_node, spin_slice
 from sutton_rl.ros.params import check_command_line, command_line_parameters, declare
-from sutton_rl.ros.plant import PlantNode, spin_slice
+from sutton_rl.ros.plant import PlantNode
 
 PROG = "sutton-rl plant"
 #: The parameters that make ``sutton-rl plant`` serve a Gymnasium environment.

@@ -70,6 +70,7 @@ from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from sutton_rl.ros.params import warn_unknown
 
@@ -152,6 +153,19 @@ class StopRequest:
 def spin_once(node: Node, executor: Any, timeout: float) -> None:
     """The default slice: ``executor.spin_once`` for at most ``timeout`` s."""
     executor.spin_once(timeout_sec=timeout)
+
+
+#: With rclpy 7.1.6 here, ``EventsExecutor.spin()`` and its spins without a timeout were
+#: seen never to run a callback, so the node spins in slices with a finite timeout (the
+#: slice length is :func:`run_node`'s, which looks at the signal flag
+#: between two slices). ``spin_until_future_complete`` on a future that never completes
+#: runs every callback of the slice inside the executor, without a Python round per message.
+_NEVER: Future = Future()
+
+
+def spin_slice(node: Node, executor: Any, timeout: float) -> None:
+    """One slice for an ``EventsExecutor`` (see :data:`_NEVER`): every callback due in ``timeout`` s."""
+    executor.spin_until_future_complete(_NEVER, timeout_sec=timeout)
 
 
 def cancel_timers(node: Node) -> None:

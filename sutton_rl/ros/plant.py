@@ -71,7 +71,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.task import Future
+from rclpy.service import Service
 from rosgraph_msgs.msg import Clock as RosClock
 from std_msgs.msg import Float64MultiArray, Int64MultiArray
 from std_srvs.srv import Trigger
@@ -95,7 +95,7 @@ from sutton_rl.plant import (
     TrialCore,
     check_choice,
 )
-from sutton_rl.ros.main import FLUSH_TIMEOUT_S, TEARDOWN_TIMEOUT_S, run_node
+from sutton_rl.ros.main import FLUSH_TIMEOUT_S, TEARDOWN_TIMEOUT_S, run_node, spin_slice
 from sutton_rl.ros.params import check_command_line, declare
 from sutton_rl.ros.qos import STEP_QOS, profile
 from sutton_rl_env.registry import PLANTS
@@ -161,7 +161,7 @@ class PlantNode(Node):
             f"max_steps {c.max_steps or 'none'}) {self._serving()}"
         )
 
-    def _serve_reset(self):
+    def _serve_reset(self) -> Service | None:
         """The contract's ``reset`` service (the adapter's waits for its robot: None until then)."""
         return self.create_service(Trigger, "reset", self._on_reset)
 
@@ -490,19 +490,6 @@ def _usage() -> str:
         "With -p gymnasium_id:=ID the plant is any Gymnasium environment instead\n"
         "(sutton-rl plant --help --ros-args -p gymnasium_id:=CartPole-v1 lists its parameters)."
     )
-
-
-#: With rclpy 7.1.6 here, ``EventsExecutor.spin()`` and its spins without a timeout were
-#: seen never to run a callback, so the node spins in slices with a finite timeout (the
-#: slice length is :func:`sutton_rl.ros.main.run_node`'s, which looks at the signal flag
-#: between two slices). ``spin_until_future_complete`` on a future that never completes
-#: runs every callback of the slice inside the executor, without a Python round per message.
-_NEVER: Future = Future()
-
-
-def spin_slice(node: Node, executor: Any, timeout: float) -> None:
-    """One slice of spinning for the plant's main loop (see :data:`_NEVER`)."""
-    executor.spin_until_future_complete(_NEVER, timeout_sec=timeout)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -81,6 +81,7 @@ from sutton_rl.mcap.metadata import (
 )
 from sutton_rl.mcap.recording import BUDGET_POLICIES, Recording, RecordingConfig, RecordingError
 from sutton_rl.ros import qos
+from sutton_rl.ros.discovery import node_known
 from sutton_rl.ros.main import output_not_written
 from sutton_rl.ros.params import check_command_line, declare
 
@@ -358,11 +359,16 @@ class RecorderNode(Node):
         for tap in self._taps.values():
             for info in self.get_publishers_info_by_topic(tap.topic):
                 gid = bytes(info.endpoint_gid)
-                if gid in self._judged:
+                # The graph may know an endpoint a moment before its node's name: look again then.
+                if gid in self._judged or not node_known(info):
                     continue
                 self._judged.add(gid)
                 who = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-                if normalize_type(info.topic_type) != tap.type_name:
+                try:
+                    other_type = normalize_type(info.topic_type) != tap.type_name
+                except ValueError:  # not a ROS message type name at all (a bare DDS type, an action's)
+                    other_type = True
+                if other_type:
                     why = f"publishes {info.topic_type}, recorded as {tap.type_name}"
                 else:
                     compatible, reason = qos_check_compatible(info.qos_profile, tap.sub.qos_profile)

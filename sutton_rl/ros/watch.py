@@ -370,8 +370,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     from rclpy.experimental import EventsExecutor
 
-    from sutton_rl.ros.main import run_node
-    from sutton_rl.ros.plant import spin_slice
+    from sutton_rl.ros.main import run_node, spin_slice
 
     return run_node(PROG, args, lambda ctx: WatchNode(context=ctx), EventsExecutor, spin=spin_slice,
                     errors=(ConfigError, WatchUnavailable))

@@ -123,8 +123,9 @@ def test_check_plant_passes_the_adapter_lockstep_and_realtime(tmp_path):
                                env=ENV, cwd=ROOT))
 
         def check(name: str) -> subprocess.CompletedProcess:
+            # wait: the robot and the adapter start with it, and the adapter serves reset once it finds the robot.
             cmd = [*CLI, "check-plant", "--ros-args", "-r", f"__ns:=/adapter_chk_{name}_{os.getpid()}",
-                   *MC_BOUNDS, *cases[name][3]]
+                   *MC_BOUNDS, "-p", "wait:=60.0", *cases[name][3]]
             return subprocess.run(cmd, capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=180)
 
         with ThreadPoolExecutor(2) as pool:

@@ -77,8 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.exceptions import ParameterException
     from rclpy.experimental import EventsExecutor
 
-    from sutton_rl.ros.main import run_node
-    from sutton_rl.ros.plant import spin_slice
+    from sutton_rl.ros.main import run_node, spin_slice
 
     args = list(sys.argv[1:] if argv is None else argv)
     return run_node("faulty_plant", args, lambda ctx: FaultyPlant(context=ctx), EventsExecutor, spin=spin_slice,
