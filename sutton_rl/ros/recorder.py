@@ -353,8 +353,8 @@ class RecorderNode(Node):
         """Warn once of each publisher of a polled topic whose messages cannot reach this recorder.
 
         rclpy's default QoS event callbacks would say it, but an event in the wait set wakes a
-        Fast DDS wait set on every message (measured: ~900 empty wake-ups a second at 2,800
-        steps/s, most of the recorder's CPU), so the graph is looked at instead.
+        Fast DDS wait set on every message (counted: ~900 wake-ups a second while a pair ran,
+        ~45 of them with a timer ready; most of the recorder's CPU), so the graph is looked at instead.
         """
         for tap in self._taps.values():
             for info in self.get_publishers_info_by_topic(tap.topic):
