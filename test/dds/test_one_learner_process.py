@@ -1,7 +1,7 @@
 """One learner per namespace, across processes (issue 18), with DDS discovery and leases as they are.
 
-* Two learner processes started at once in one namespace, on one plant: each sees the
-  other and waits ``OTHER_LEARNER_WAIT_S`` for it to leave; the first whose wait ends
+* Two learner processes started at once in one namespace (both up before their plant is), on
+  one plant: each sees the other and waits ``OTHER_LEARNER_WAIT_S`` for it to leave; the first whose wait ends
   refuses its run in one line (exit status 4 with ``exit_on_done``) and leaves, and the other
   then runs alone, or refuses too: never do two learners step the plant.
 * A learner restarted while its SIGKILLed predecessor is still listed (a killed node stays
@@ -35,6 +35,10 @@ def _learner(ns: str, log: Path, trials: int):
                   "-p", f"trials:={trials}", "-p", "exit_on_done:=true"], log, cwd=REPO_ROOT)
 
 
+def _plant(ns: str, log: Path):
+    return start([*_cli(), "plant", "--ros-args", "-r", f"__ns:={ns}", "-p", "max_steps:=30"], log, cwd=REPO_ROOT)
+
+
 def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_lease(ros_context, tmp_path) -> None:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -55,9 +59,7 @@ def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_l
                                  lambda m, ns=ns: summaries[ns].append(int(m.data[1])), TRIAL_QOS)
     children = []
     try:
-        plants = [start([*_cli(), "plant", "--ros-args", "-r", f"__ns:={ns}", "-p", "max_steps:=30"],
-                        tmp_path / f"plant{i}.log", cwd=REPO_ROOT) for i, ns in enumerate((twins, heir))]
-        children += plants
+        children.append(_plant(heir, tmp_path / "plant_heir.log"))
         first = start([*_cli(), "learner", "--ros-args", "-r", f"__ns:={heir}", "-p", "config_file:=mountain_car.yaml",
                        "-p", "trials:=0"], tmp_path / "first.log", cwd=REPO_ROOT)
         children.append(first)
@@ -67,10 +69,18 @@ def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_l
             assert first.poll() is None, first.output()
             executor.spin_once(timeout_sec=0.05)
         a, b = _learner(twins, tmp_path / "a.log", TRIALS), _learner(twins, tmp_path / "b.log", TRIALS)
+        children += [a, b]
         first.send(signal.SIGKILL)  # no word to the graph: it stays listed until its lease ends
         first.wait(10)
         heir_learner = _learner(heir, tmp_path / "heir.log", TRIALS)
-        children += [a, b, heir_learner]
+        children.append(heir_learner)
+        # "At once" means both are up before their plant: a twin started later than the other's
+        # whole run (a loaded machine's process start) would find no one to wait for, rightly.
+        end = time.monotonic() + 60
+        while node.get_node_names_and_namespaces().count(("learner", twins)) < 2:
+            assert time.monotonic() < end and a.poll() is None and b.poll() is None, [t.output() for t in (a, b)]
+            executor.spin_once(timeout_sec=0.05)
+        children.append(_plant(twins, tmp_path / "plant_twins.log"))
         listed_dead = None  # did the observer still list the killed learner when the heir's run began?
         end = time.monotonic() + OTHER_LEARNER_WAIT_S + 60
         while any(c.poll() is None for c in (a, b, heir_learner)):

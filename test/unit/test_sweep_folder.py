@@ -282,14 +282,18 @@ def test_every_shipped_sweep_passes_the_size_check_and_memory_and_disk_are_check
     from sutton_rl.sweep.size import refusal, sweep_size
     from sutton_rl.sweep.spec import load_sweep
 
+    # docs/SWEEPS.md: every shipped sweep runs on a machine with this much memory and disk free
+    # (stated, not this machine's: a test that depends on the free disk fails where it is short).
+    memory, disk = 8 * 2**30, 32 * 10**9
     for f in sorted(CONFIG.glob("sweep_*.yaml")):
         s = load_sweep(f)
-        assert refusal(sweep_size(s, s.record), tmp_path / s.name) is None, f.name
+        assert refusal(sweep_size(s, s.record), tmp_path / s.name, memory=memory, disk=disk) is None, f.name
     s = load_sweep(CONFIG / "sweep_small.yaml")
     size = sweep_size(s, True)
     assert "memory" in refusal(size, tmp_path, memory=size.memory_bytes - 1)
     assert "--no-record" in refusal(size, tmp_path, disk=size.mcap_bytes - 1)
     assert refusal(sweep_size(s, False), tmp_path, disk=0) is None  # nothing recorded, no disk bound
+    assert refusal(size, tmp_path) is None  # this machine's free memory and disk, read (sweep_small: 13 MB)
 
 
 # ----------------------------------------------------------------------------- case 11: the help
