@@ -7,9 +7,11 @@ pair's trial-level channels (``learning_curve``, ``value_image``, ``trial_summar
 channels) and a Foxglove WebSocket client subscribed to all of them (the order swaps every
 round).  The pair's rate is the steps of the trial summaries that arrive in a window over its
 length; watch's CPU is its user + system time (``/proc/<pid>/stat``) over the window, per
-1,000 steps of the pair.  Target: with / without >= 0.9.
+1,000 steps of the pair.  Each window begins ``--settle`` s after watch's client has its
+channels, or after watch has ended (a participant joining or leaving costs the pair's
+processes DDS discovery work that is not watch following).  Target: with / without >= 0.9.
 
-    python benchmarks/bench_watch.py [--rounds 3] [--window 10]
+    python benchmarks/bench_watch.py [--rounds 3] [--window 10] [--settle 3]
 
 Every process is started through :mod:`sutton_rl.processes` and ended by its PID.
 """
@@ -90,6 +92,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--window", type=float, default=10.0)
+    ap.add_argument("--settle", type=float, default=3.0,
+                    help="seconds between watch's start (or end) and a window")
     ap.add_argument("--port", type=int, default=18765)
     args = ap.parse_args()
     from foxglove_client import FoxgloveClient
@@ -125,6 +129,7 @@ def main() -> int:
                                 break
                             client.close()
                             assert time.monotonic() < end, (client.topics(), client.errors)
+                    time.sleep(args.settle)
                     c0, s0, t0 = (cpu_s(watch.pid) if watch else 0.0), steps.count(), time.monotonic()
                     time.sleep(args.window)
                     c1, s1, t1 = (cpu_s(watch.pid) if watch else 0.0), steps.count(), time.monotonic()

@@ -13,7 +13,8 @@
   DDS), ``install`` (pip/colcon layouts), ``cluster`` (Ray instances and clusters: seconds
   to start each). ``make test`` runs every test: ``-m "not dds and not cluster"`` on two
   cores, then ``-m "dds or cluster"`` in one process; ``make test-fast`` runs
-  ``-m "not dds and not cluster and not slow"`` on two cores (pytest-xdist, ``-n 2 --dist loadgroup``).
+  ``-m "not dds and not cluster and not slow"`` on two cores (pytest-xdist, ``-n 3 --dist loadgroup``:
+  three workers, as its tests wait more than they compute).
 * ``@pytest.mark.slow`` (pyproject.toml): seconds of waiting or compiling that guard a behaviour
   ``make test`` checks and ``make test-fast`` leaves out; each one is named in ``make help``
   (``test/unit/test_make_targets.py`` checks).

@@ -331,11 +331,13 @@ def pip_prefix(tmp_path_factory):
     shutil.rmtree(tmp, ignore_errors=True)
 
 
+@pytest.mark.slow  # a pip install: ~3 s
 def test_pip_bin_has_only_sutton_rl(pip_prefix):
     assert sorted(os.listdir(os.path.join(pip_prefix, 'bin'))) == ['sutton-rl']
     assert is_executable_file(os.path.join(pip_prefix, 'bin', 'sutton-rl'))
 
 
+@pytest.mark.slow  # a pip install: ~3 s
 def test_pip_installs_ros_layout(pip_prefix):
     for name in ROS_EXECUTABLES:
         assert is_executable_file(os.path.join(pip_prefix, 'lib', PACKAGE, name)), name
@@ -347,6 +349,7 @@ def test_pip_installs_ros_layout(pip_prefix):
         assert os.path.isfile(os.path.join(share, PACKAGE, rel)), rel
 
 
+@pytest.mark.slow  # a pip install: ~3 s
 def test_pip_ros_exec_runs_installed_cli(pip_prefix, monkeypatch):
     pytest.importorskip('ament_index_python')
     site = os.path.join(pip_prefix, 'lib', PYVER, 'site-packages')
@@ -393,11 +396,13 @@ def colcon_install(tmp_path_factory):
     shutil.rmtree(tmp, ignore_errors=True)
 
 
+@pytest.mark.slow  # a colcon build: ~3 s
 def test_colcon_leaves_checkout_clean(colcon_install):
     new = colcon_install['after'] - colcon_install['before']
     assert not new, f'colcon build left {sorted(new)} in the checkout'
 
 
+@pytest.mark.slow  # a colcon build: ~3 s
 def test_colcon_install_layout(colcon_install, monkeypatch):
     pytest.importorskip('ament_index_python')
     from ament_index_python import get_package_prefix, get_package_share_directory
@@ -418,6 +423,7 @@ def test_colcon_install_layout(colcon_install, monkeypatch):
         assert os.path.isfile(os.path.join(share, rel)), rel
 
 
+@pytest.mark.slow  # a colcon build: ~3 s
 def test_colcon_writes_the_setup_scripts(colcon_install):
     """colcon-common-extensions: ``source install/setup.bash`` (colcon-bash) works."""
     install = os.path.dirname(colcon_install['prefix'])
@@ -427,6 +433,7 @@ def test_colcon_writes_the_setup_scripts(colcon_install):
     assert colcon_install['prefix'] in proc.stdout.split(os.pathsep)[0]
 
 
+@pytest.mark.slow  # a colcon build: ~3 s
 def test_colcon_installed_config_names_resolve_in_the_share(colcon_install, tmp_path):
     """A bare config name (``-p config_file:=mountain_car.yaml``) outside the checkout: found in an
     installed ``share/sutton_rl/config``; a missing one lists the colcon install's share among the places."""
@@ -446,6 +453,7 @@ def test_colcon_installed_config_names_resolve_in_the_share(colcon_install, tmp_
     assert str(tmp_path / 'config' / 'no_such.yaml') in out[1], out[1]  # the working directory first
 
 
+@pytest.mark.slow  # a colcon build: ~3 s
 @pytest.mark.parametrize('name', ROS_EXECUTABLES)
 def test_colcon_ros2_run_emulated(colcon_install, monkeypatch, name):
     """``ros2 run sutton_rl <name> --ros-args ...`` as ros2run does it: look the

@@ -110,6 +110,7 @@ def test_lockstep_trials_are_the_environments_with_terminated_1_and_truncated_2(
     ref.close()
 
 
+@pytest.mark.slow  # trials run twice: ~2 s
 def test_the_same_seed_gives_the_same_trials_and_setting_it_restarts_them(gym_pair) -> None:
     from rclpy.parameter import Parameter
 
@@ -124,6 +125,7 @@ def test_the_same_seed_gives_the_same_trials_and_setting_it_restarts_them(gym_pa
     assert [other.states[(other.reset(), 0)][4:] for _ in range(3)] == starts  # a fresh node: the same
 
 
+@pytest.mark.slow  # two plants' trials: ~2 s
 def test_gymnasium_kwargs_and_a_plant_side_limit(gym_pair) -> None:
     plant, drv = gym_pair(gymnasium_id="MountainCar-v0", gymnasium_kwargs="{max_episode_steps: 4}")
     k = drv.reset()

@@ -104,6 +104,7 @@ def _columns(summaries: list[list[float]]) -> tuple[list[int], list[float], list
     return [int(s[2]) for s in got], [s[3] for s in got], [int(s[4]) for s in got]
 
 
+@pytest.mark.slow  # waits out a fault's timeout
 def test_a_lost_action_costs_a_resend_not_a_trial(rig):
     r = rig({"task": "mountain_car", "seed": SEED, "lose_action": 150},
             {"seed": SEED, "trials": TRIALS, "max_steps": 2000, "plant_timeout": 3.0})
@@ -115,6 +116,7 @@ def test_a_lost_action_costs_a_resend_not_a_trial(rig):
     assert r.learner.resends >= 1
 
 
+@pytest.mark.slow  # waits out a fault's timeout
 def test_a_lost_reply_is_published_again_on_the_resend(rig):
     r = rig({"task": "mountain_car", "seed": SEED, "lose_reply": 150},
             {"seed": SEED, "trials": TRIALS, "max_steps": 2000, "plant_timeout": 3.0})
@@ -124,6 +126,7 @@ def test_a_lost_reply_is_published_again_on_the_resend(rig):
     assert _columns(r.summaries) == (res.steps[0].tolist(), res.returns[0].tolist(), res.ended[0].tolist())
 
 
+@pytest.mark.slow  # waits out a fault's timeout
 def test_a_retried_reset_fails_the_trial_it_was_for(rig):
     """Reset call 2 answered after 1.2 s, plant_timeout 0.7 s: the learner calls again, the
     plant answers both (two start states drawn); the run no longer matches its seed, and the
@@ -139,6 +142,7 @@ def test_a_retried_reset_fails_the_trial_it_was_for(rig):
     assert r.learner.failed_resets == 1
 
 
+@pytest.mark.slow  # waits out a fault's timeout
 def test_a_flood_of_malformed_start_states_hijacks_nothing(rig):
     """[999, 0] at 200 Hz on state: dropped before it is acted on; the run is the runner's, at its rate."""
     r = rig({"task": "mountain_car", "seed": SEED},
@@ -164,6 +168,7 @@ def test_a_flood_of_malformed_start_states_hijacks_nothing(rig):
     assert np.sum(steps) > 0
 
 
+@pytest.mark.slow  # waits out a fault's timeout
 def test_a_run_whose_lease_lapses_is_stopped_and_the_lease_is_the_runs(rig):
     """A manager's heartbeat on ``lease`` keeps the run; when it stops, the learner stops the run."""
     from std_msgs.msg import String
@@ -200,6 +205,7 @@ class _TimedPlant(FaultyPlant):
         return super()._on_reset(request, response)
 
 
+@pytest.mark.slow  # waits out a fault's timeout
 def test_the_first_reset_of_a_new_plant_waits_for_discovery_to_settle():
     """A learner resets a plant only once it has been matched for DISCOVERY_SETTLE_S (a start
     state sent before the plant's writer knows the learner's reader is lost, and trial 0 with it,

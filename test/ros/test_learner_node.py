@@ -159,6 +159,7 @@ def test_bad_start_up_parameter_is_an_error():
         rclpy.shutdown(context=ctx)
 
 
+@pytest.mark.slow  # waits out a fault's timeout
 def test_plant_dying_aborts_the_trial_and_the_learner_carries_on(graph):
     plant = _plant(graph, task="mountain_car", seed=5)
     learner = graph.add(
@@ -177,6 +178,7 @@ def test_plant_dying_aborts_the_trial_and_the_learner_carries_on(graph):
     assert [int(s[1]) for s in graph.summaries] == [0, 1, 2, 3]
 
 
+@pytest.mark.slow  # waits out a fault's timeout
 def test_bad_messages_are_dropped_and_change_nothing(graph):
     """Malformed, non-finite and out-of-limit messages at the current key, delivered (counted as
     dropped) mid-run: the run's trials and weights are exactly the runner's."""

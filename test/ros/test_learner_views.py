@@ -99,6 +99,7 @@ def pair(tmp_path_factory):
     return got, config, path
 
 
+@pytest.mark.slow  # the module's learning pair: ~6 s
 def test_learning_curve_is_the_runners_trials(pair):
     got, config, _ = pair
     res = run(config.task, config.agent, TRIALS, [SEED], return_weights=True)
@@ -115,6 +116,7 @@ def test_learning_curve_is_the_runners_trials(pair):
         np.testing.assert_array_equal(c, last[:len(c)])  # each message is the curve so far
 
 
+@pytest.mark.slow  # the module's learning pair: ~6 s
 def test_value_image_is_the_value_function_of_each_snapshot(pair):
     got, config, _ = pair
     res = run(config.task, config.agent, TRIALS, [SEED], return_weights=True)
@@ -131,6 +133,7 @@ def test_value_image_is_the_value_function_of_each_snapshot(pair):
     np.testing.assert_array_equal(contract.decode_image(got["image"][-1]).floats(), final)
 
 
+@pytest.mark.slow  # the module's learning pair: ~6 s
 def test_the_recording_holds_the_views_and_both_decoders_read_them(pair):
     got, config, path = pair
     _, _, _, msgs = _read_all(path)  # mcap-ros2-support's decoder

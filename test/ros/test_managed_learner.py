@@ -75,6 +75,7 @@ def _columns(summaries):
     return [int(s[2]) for s in got], [s[3] for s in got], [int(s[4]) for s in got]
 
 
+@pytest.mark.slow  # a run through every transition: ~6 s
 def test_every_transition_and_a_paused_run_equals_the_unpaused_one(tmp_path) -> None:
     weights = tmp_path / "w.npz"
     r = Rig("/managed_a", weights_out=str(weights))

@@ -65,6 +65,7 @@ def _close(executor, nodes) -> None:
         n.destroy_node()
 
 
+@pytest.mark.slow  # waits for the other learner
 def test_two_learners_of_one_name_in_one_namespace_both_refuse_their_run(ctx) -> None:
     plant, (a, b), executor = _rig(ctx, "/one_a", [{}, {}])
     try:
@@ -79,6 +80,7 @@ def test_two_learners_of_one_name_in_one_namespace_both_refuse_their_run(ctx) ->
         _close(executor, [plant, a, b])
 
 
+@pytest.mark.slow  # waits for the other learner
 def test_another_node_serving_start_run_is_named_and_the_override_runs(ctx) -> None:
     plant, (a, b), executor = _rig(ctx, "/one_b", [{"allow_other_learners": True}, {"node_name": "learner2"}])
     try:
@@ -92,6 +94,7 @@ def test_another_node_serving_start_run_is_named_and_the_override_runs(ctx) -> N
         _close(executor, [plant, a, b])
 
 
+@pytest.mark.slow  # waits for the other learner
 def test_a_learner_that_leaves_within_the_wait_lets_the_run_go_on(ctx) -> None:
     plant, (a, b), executor = _rig(ctx, "/one_c", [{}, {"autostart": False, "node_name": "learner2"}])
     try:

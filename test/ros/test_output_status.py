@@ -106,6 +106,7 @@ def _loads(path: Path) -> np.ndarray:
         return np.array(data["weights"])
 
 
+@pytest.mark.slow  # a learner process: ~3 s each
 @pytest.mark.parametrize("disk", ["tmpfs", "injected"])
 def test_a_full_disk_leaves_the_previous_weights_and_the_learner_exits_3(tmp_path, monkeypatch, disk):
     def full_save(path, what, write):  # the real helper, on a disk that fills during the write

@@ -300,6 +300,7 @@ def test_a_duplicate_action_gets_the_steps_reply_again_and_no_step(pair) -> None
     assert plant.core.step == 3 and plant.republished == 2
 
 
+@pytest.mark.slow  # waits out the action timeout
 def test_realtime_a_resent_action_does_not_keep_it_applied_past_the_timeout(pair) -> None:
     """A learner that hears nothing resends its last action; the plant falls back to the safe action anyway."""
     import time

@@ -263,6 +263,7 @@ def test_recorder_topic_entries(tmp_path):
         RecorderConfig(RecordingConfig(str(tmp_path)), flush_period=0.0)
 
 
+@pytest.mark.slow  # a recorder process
 @pytest.mark.requires_ros
 def test_recorder_process_closes_the_file_on_sigterm(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT))

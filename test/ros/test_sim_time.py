@@ -54,6 +54,7 @@ def ctx():
     rclpy.shutdown(context=context)
 
 
+@pytest.mark.slow  # a recorded run on a clock: ~2 s
 def test_a_sim_time_recording_advances_by_clock_dt_a_step(ctx, tmp_path) -> None:
     # The recorder program's executor: rclpy 7.1.6's EventsExecutor fails on a raw-subscription
     # node with use_sim_time (SystemError: null argument to internal routine, measured).
@@ -104,6 +105,7 @@ def test_a_sim_time_recording_advances_by_clock_dt_a_step(ctx, tmp_path) -> None
     assert log[-1] - log[0] >= (sim_steps - 2) * DT
 
 
+@pytest.mark.slow  # seconds of (simulated) time
 def test_a_stalled_clock_still_aborts_the_trial_after_plant_timeout_of_wall_time(ctx) -> None:
     from rclpy.executors import SingleThreadedExecutor
 
@@ -131,6 +133,7 @@ def test_a_stalled_clock_still_aborts_the_trial_after_plant_timeout_of_wall_time
             n.destroy_node()
 
 
+@pytest.mark.slow  # seconds of (simulated) time
 def test_a_real_time_plant_follows_a_half_speed_clock(ctx) -> None:
     from rclpy.experimental import EventsExecutor  # the plant program's
     from rosgraph_msgs.msg import Clock

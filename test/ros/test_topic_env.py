@@ -307,6 +307,7 @@ def test_no_plant_times_out_naming_what_is_missing() -> None:
         assert time.monotonic() - t0 < 5.0
 
 
+@pytest.mark.slow  # seconds of lock-step or a timeout
 def test_a_silent_plant_times_out_and_the_trial_needs_a_reset(test_plant) -> None:
     from sutton_rl.ros.topic_env import PlantTimeout, TopicEnv
     from sutton_rl_env.base import ResetNeeded
@@ -351,6 +352,7 @@ def _policy(rng: np.random.Generator, obs: np.ndarray) -> np.ndarray:
     return np.where(rng.random(len(obs)) < 0.3, rng.integers(0, 3, len(obs)), pump)
 
 
+@pytest.mark.slow  # seconds of lock-step or a timeout
 @pytest.mark.parametrize("mode", ["NextStep", "SameStep"])
 def test_vector_env_equals_gymnasium_sync_vector_env_step_for_step(plant, mode: str) -> None:
     import gymnasium
@@ -391,6 +393,7 @@ def test_vector_env_equals_gymnasium_sync_vector_env_step_for_step(plant, mode: 
     assert ends["terminated"] >= 2 and ends["truncated"] >= 2 and ends["autoreset"] >= 4, ends
 
 
+@pytest.mark.slow  # seconds of lock-step or a timeout
 def test_vector_env_steps_the_plants_concurrently(test_plant) -> None:
     """Two plants that take 0.4 s per step: one vector step takes about 0.4 s, not 0.8 s."""
     from sutton_rl.ros.topic_env import TopicVectorEnv

@@ -127,6 +127,7 @@ def served(tmp_path_factory):
     return {"early": early, "late": late, "weights": weights, "config": config, "recording": path, "sweep": sweep}
 
 
+@pytest.mark.slow  # the module's learning pair and watch: ~9 s
 def test_the_server_offers_nothing_to_act_on_and_the_recordings_schemas(served):
     from sutton_rl.mcap.metadata import message_definition
 
@@ -139,6 +140,7 @@ def test_the_server_offers_nothing_to_act_on_and_the_recordings_schemas(served):
             assert ch["schema"] == message_definition(name)  # the text the recorder writes
 
 
+@pytest.mark.slow  # the module's learning pair and watch: ~9 s
 def test_the_curve_is_the_learners_trial_summaries_and_the_runners(served):
     from sutton_rl.results.value import decode_learning_curve
     from sutton_rl.runner import run
@@ -156,6 +158,7 @@ def test_the_curve_is_the_learners_trial_summaries_and_the_runners(served):
         np.testing.assert_array_equal(c, curve[: len(c)])
 
 
+@pytest.mark.slow  # the module's learning pair and watch: ~9 s
 def test_the_value_image_is_the_value_function_of_the_weights_float_for_float(served):
     from sutton_rl.results.value import cost_grid, value_image
 
@@ -173,6 +176,7 @@ def test_the_value_image_is_the_value_function_of_the_weights_float_for_float(se
     assert len(offline) == TRIALS // EVERY
 
 
+@pytest.mark.slow  # the module's learning pair and watch: ~9 s
 def test_a_viewer_that_joins_after_150_trials_gets_all_150(served):
     from sutton_rl.results.value import decode_learning_curve
 
@@ -183,6 +187,7 @@ def test_a_viewer_that_joins_after_150_trials_gets_all_150(served):
     assert late.got("/value_image")[-1] == early.got("/value_image")[-1]
 
 
+@pytest.mark.slow  # the module's learning pair and watch: ~9 s
 def test_the_sweep_table_is_the_journal(served):
     from sutton_rl.results.sweep_view import decode_table, sweep_table
 
@@ -196,6 +201,7 @@ def test_the_sweep_table_is_the_journal(served):
     assert progress[:2].tolist() == [8, 8] and progress[3] == 0.0
 
 
+@pytest.mark.slow  # the module's learning pair and watch: ~9 s
 def test_each_layout_panel_names_a_topic_and_path_of_the_recording(served):
     from recordings import _read_all
 
@@ -245,3 +251,38 @@ def test_discovery_follows_a_pair_that_appears(tmp_path):
         ex.shutdown()
     finally:
         rclpy.shutdown(context=ctx)
+
+
+@pytest.mark.slow  # the module's learning pair and watch: ~9 s
+def test_the_panels_picture_shows_the_recordings_numbers(served, tmp_path):
+    """tools/draw_layout_panels.py (RECORDING.md's picture): each panel's numbers are the recording's."""
+    import importlib.util
+    from pathlib import Path
+
+    from matplotlib.image import imread
+    from recordings import _read_all
+
+    from sutton_rl.results.value import cost_grid, value_image
+
+    path = Path(__file__).resolve().parents[2] / "tools" / "draw_layout_panels.py"
+    spec = importlib.util.spec_from_file_location("draw_layout_panels", path)
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    panels = tool.panel_data(served["recording"])
+    assert [d["kind"] for d in panels] == ["Plot", "Image", "RawMessages", "Table"]
+    plot, image, raw, table = panels
+    _, _, _, msgs = _read_all(served["recording"])
+    summary_topic = plot["source"][0].rpartition(".data")[0]
+    summaries = [np.array(d.data) for t, _, _, _, d in msgs if t == summary_topic]
+    assert len(summaries) == TRIALS
+    np.testing.assert_array_equal(plot["x"], [s[1] for s in summaries])
+    np.testing.assert_array_equal(plot["y"], [s[2] for s in summaries])
+    np.testing.assert_array_equal(table["data"], summaries[-1])
+    curves = [np.array(d.data) for t, _, _, _, d in msgs if t + ".data" == raw["source"]]
+    np.testing.assert_array_equal(raw["data"], curves[-1])
+    cfg = served["config"]
+    dims, off, data = contract.decode_multiarray(served["weights"][-1])
+    want = value_image(cost_grid(np.array(data[off:]).reshape(dims[0][1], dims[1][1]), cfg.agent, cfg.task.name))
+    np.testing.assert_array_equal(image["image"], want)  # the final weights' image, computed offline
+    png = imread(tool.draw(served["recording"], tmp_path / "panels.png"))
+    assert png.shape[0] > 500 and png.shape[1] > 700 and png[..., :3].std() > 0.05

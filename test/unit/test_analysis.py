@@ -361,6 +361,7 @@ def _valid_png(p: Path) -> bool:
     return p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and imread(p).ndim == 3
 
 
+@pytest.mark.slow  # every figure drawn: ~9 s
 def test_cli_writes_every_figure(sweep, tmp_path, capsys):
     out = tmp_path / "out"
     (tmp_path / "junk.mcap").write_bytes(b"junk")

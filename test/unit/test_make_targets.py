@@ -62,7 +62,7 @@ def test_make_test_runs_every_test_in_two_passes_and_test_fast_leaves_out_dds_cl
     full, fast = _recipe("test"), _recipe("test-fast")
     # Two passes whose markers split the suite: nothing is in both, nothing in neither.
     assert re.findall(r'\$\(PYTEST\) -q test -m "([^"]*)"', full) == ["not dds and not cluster", "dds or cluster"], full
-    assert "-n $(FAST_JOBS)" in full.split("dds or cluster")[0] and full.count("$(PYTEST_ARGS)") == 2, full
+    assert "-n $(TEST_JOBS)" in full.split("dds or cluster")[0] and full.count("$(PYTEST_ARGS)") == 2, full
     m = re.search(r'-m "([^"]*)"', fast)
     assert m and set(re.findall(r"not (\w+)", m.group(1))) == {"dds", "cluster", "slow"}, fast
     assert "-n $(FAST_JOBS)" in fast and "--dist loadgroup" in fast, fast

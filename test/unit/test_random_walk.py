@@ -213,6 +213,7 @@ def test_shipped_sweep_file_loads():
     assert s.tasks[0].measure == "rms_error" and s.tasks[0].first_n == 10 and s.runs == 100
 
 
+@pytest.mark.slow  # four sweeps' figures drawn: ~3 s
 def test_figure7_has_the_papers_four_panels(tmp_path):
     """``sutton-rl analyze --results`` over four sweeps' results draws Figure 7 as the paper's 2 x 2 grid."""
     from matplotlib.image import imread

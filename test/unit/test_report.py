@@ -61,6 +61,7 @@ class _Page(HTMLParser):
                 self.refs.append(f"{tag} {k}={v}")
 
 
+@pytest.mark.slow  # the module's report of recorded cells: ~5 s
 def test_the_report_is_self_contained_html_with_parsing_svg_figures(report):
     path, seeds = report
     text = path.read_text(encoding="utf-8")
@@ -121,6 +122,7 @@ def _chromium() -> str | None:
     return shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
 
 
+@pytest.mark.slow  # the module's report of recorded cells: ~5 s
 def test_the_report_renders_in_headless_chromium(report, tmp_path):
     browser = _chromium()
     if browser is None:

@@ -164,6 +164,7 @@ def _journal_runs(path: Path) -> dict[tuple[str, int], list[int]]:
     return out
 
 
+@pytest.mark.slow  # a sweep killed and resumed in processes
 @pytest.mark.parametrize("record", [False, True], ids=["no-record", "record"])
 def test_resume_after_sigkill_equals_uninterrupted(tmp_path, record):
     """kill -9 mid-sweep, rerun the same command: nothing completed is redone, the results are

@@ -105,6 +105,7 @@ def test_hashing_bounded_and_collisions_counted():
     assert unhashed.collisions().colliding_tiles == 0
 
 
+@pytest.mark.slow  # processes started
 def test_hash_is_identical_across_processes():
     code = (
         "import json, numpy as np\n"

@@ -1,0 +1,188 @@
+"""Draw what each panel of a recording's Foxglove layout shows (docs/figures/foxglove_layout_panels.png).
+
+Usage (from the repository root)::
+
+    .venv/bin/python tools/draw_layout_panels.py RECORDING.mcap [--out FILE.png] [--namespace NS]
+
+The layout is the one ``sutton-rl watch --layout`` writes for the recording
+(:func:`sutton_rl.results.layout.recording_layout`).  Each panel of one pair is drawn from the
+message path the layout gives it, read from the recording and decoded with
+``mcap-ros2-support`` (the recording's ``ros2msg`` schemas, as Foxglove reads them):
+
+* **Plot**: ``y`` against ``x`` of every message of the topic, in the recording's order;
+* **Image**: the last ``value_image`` (``32FC1``, row 0 at the top) in a colour map;
+* **Raw Messages**: the last message's array, as the panel lists it;
+* **Table**: the last message's array, one row per element.
+
+Matplotlib draws it, not Foxglove (which could not be run where this was written): the
+numbers each panel shows, not Foxglove's look.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import textwrap
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sutton_rl import contract  # noqa: E402
+from sutton_rl.results.layout import recording_layout  # noqa: E402
+
+
+def _topic_of(path: str, topics: set[str]) -> str:
+    """The topic a message path starts with (the longest that matches)."""
+    for t in sorted(topics, key=len, reverse=True):
+        if path == t or path.startswith(t + "."):
+            return t
+    raise ValueError(f"{path}: the recording has no such topic")
+
+
+def resolve(message: Any, tail: str) -> Any:
+    """``data[2]`` of a decoded message: fields and indices, as Foxglove's message paths."""
+    value = message
+    for part in tail.split(".") if tail else []:
+        name, _, index = part.partition("[")
+        value = getattr(value, name)
+        if index:
+            value = value[int(index.rstrip("]"))]
+    return value
+
+
+def read(recording: Path, topics: set[str]) -> dict[str, list[Any]]:
+    """Every decoded message of ``topics``, in the file's order."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out: dict[str, list[Any]] = {t: [] for t in topics}
+    with open(recording, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _, channel, _, decoded in reader.iter_decoded_messages(topics=sorted(topics), log_time_order=False):
+            out[channel.topic].append(decoded)
+    return out
+
+
+def _pair_panels(doc: dict[str, Any], namespace: str | None) -> list[tuple[str, dict[str, Any]]]:
+    panels = [(pid, cfg) for pid, cfg in doc["configById"].items() if not pid.split("!")[1].startswith("sweep")]
+    tags = sorted({pid.split("_", 1)[1] for pid, _ in panels})
+    tag = tags[0] if namespace is None else (namespace.strip("/").replace("/", "_") or "root")
+    chosen = [(pid, cfg) for pid, cfg in panels if pid.split("_", 1)[1] == tag]
+    if not chosen:
+        raise ValueError(f"the layout has no panels of the pair {namespace!r} (it has {tags})")
+    return chosen
+
+
+def panel_data(recording: Path, namespace: str | None = None) -> list[dict[str, Any]]:
+    """What each panel of one pair shows: ``kind``, ``title``, ``source`` and its numbers."""
+    import numpy as np
+
+    from sutton_rl.results.layout import recording_topics
+
+    panels = _pair_panels(recording_layout([recording]), namespace)
+    topics = set(recording_topics(recording))
+    needed = set()
+    for _, cfg in panels:
+        for src in [p["value"] for p in cfg.get("paths", [])] + [cfg.get("xAxisPath", {}).get("value", "")] \
+                + [cfg.get("topicPath", ""), cfg.get("imageMode", {}).get("imageTopic", "")]:
+            if src:
+                needed.add(_topic_of(src, topics))
+    msgs = read(recording, needed)
+    out = []
+    for pid, cfg in panels:
+        kind = pid.split("!")[0]
+        d: dict[str, Any] = {"kind": kind, "title": cfg["title"]}
+        if kind == "Plot":
+            y_src, x_src = cfg["paths"][0]["value"], cfg["xAxisPath"]["value"]
+            t = _topic_of(y_src, topics)
+            d.update(source=(x_src, y_src), messages=len(msgs[t]),
+                     x=np.array([float(resolve(m, x_src[len(t) + 1:])) for m in msgs[t]]),
+                     y=np.array([float(resolve(m, y_src[len(t) + 1:])) for m in msgs[t]]))
+        elif kind == "Image":
+            t = cfg["imageMode"]["imageTopic"]
+            last = msgs[t][-1]
+            if last.encoding != "32FC1":
+                raise ValueError(f"{t}: encoding {last.encoding!r}, not 32FC1")
+            img = np.frombuffer(bytes(last.data), dtype=">f4" if last.is_bigendian else "<f4")
+            d.update(source=t, messages=len(msgs[t]), encoding=last.encoding,
+                     image=img.reshape(last.height, last.step // 4)[:, : last.width])
+        else:
+            src = cfg["topicPath"]
+            t = _topic_of(src, topics)
+            d.update(source=src, messages=len(msgs[t]),
+                     data=np.asarray(resolve(msgs[t][-1], src[len(t) + 1:]), dtype=float))
+        out.append(d)
+    return out
+
+
+def draw(recording: Path, out: Path, namespace: str | None = None) -> Path:
+    """Draw one figure of the pair's panels (:func:`panel_data`); the file written."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sutton_rl.files import atomic_write_bytes
+
+    panels = panel_data(recording, namespace)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
+    for ax, d in zip(axes.flat, panels):
+        kind = d["kind"]
+        if kind == "Plot":
+            ax.plot(d["x"], d["y"], ".-", lw=0.8, ms=3)
+            ax.set_xlabel(d["source"][0])
+            ax.set_ylabel(d["source"][1])
+        elif kind == "Image":
+            mesh = ax.imshow(d["image"], cmap="turbo", origin="upper")
+            fig.colorbar(mesh, ax=ax, fraction=0.046, pad=0.04, label="cost-to-go (-max_a Q)")
+            h, w = d["image"].shape
+            ax.set_xlabel(f"{d['source']} ({d['encoding']}, {w} x {h}; the last of {d['messages']})")
+            ax.set_xticks([])
+            ax.set_yticks([])
+        else:
+            data = d["data"]
+            ax.axis("off")
+            if kind == "RawMessages":
+                head = ", ".join(f"{v:g}" for v in data[:24])
+                text = f"{d['source']}  (message {d['messages']}, {data.size} numbers)\n\n" + textwrap.fill(
+                    f"[{head}{', ...' if data.size > 24 else ''}]", 60)
+                ax.text(0.0, 1.0, text, va="top", family="monospace", fontsize=8, transform=ax.transAxes)
+            else:
+                rows = [[str(i), f"{v:g}", contract.SUMMARY_FIELDS[i] if i < len(contract.SUMMARY_FIELDS) else ""]
+                        for i, v in enumerate(data)]
+                table = ax.table(cellText=rows, colLabels=["index", "value", "(field, docs/TOPICS.md)"],
+                                 loc="upper center", cellLoc="left")
+                table.scale(1.0, 1.3)
+                ax.text(0.0, 0.05, f"{d['source']}, message {d['messages']}", family="monospace", fontsize=8,
+                        transform=ax.transAxes)
+        ax.set_title(f"{kind}: {d['title']}", fontsize=10)
+    fig.suptitle(f"What each panel of the layout shows, drawn from {recording.name} "
+                 "(matplotlib, not a Foxglove screenshot)", fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    atomic_write_bytes(out, buf.getvalue(), "the panels' picture")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("recording", type=Path)
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures" / "foxglove_layout_panels.png")
+    ap.add_argument("--namespace", default=None, help="the pair whose panels to draw (default: the first)")
+    args = ap.parse_args(argv)
+    try:
+        print(draw(args.recording, args.out, args.namespace))
+    except (OSError, ValueError) as exc:
+        print(f"draw_layout_panels: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
