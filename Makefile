@@ -53,7 +53,7 @@
 #                      test/unit/test_analysis.py::test_cli_writes_every_figure
 #                      test/unit/test_compile_cache.py::test_an_edited_kernel_function_reaches_the_runner
 #                      test/unit/test_golden.py::test_sweep_results_equal_the_golden_files
-#                      test/unit/test_parent_death.py::test_a_child_started_to_die_with_its_parent_ends_when_the_parent_is_killed
+#                      test/unit/test_parent_death.py::test_a_child_started_to_die_with_its_parent_ends_when_the_parent_is_killed[False]
 #                      test/unit/test_random_walk.py::test_figure7_has_the_papers_four_panels
 #                      test/unit/test_report.py::test_the_report_is_self_contained_html_with_parsing_svg_figures
 #                      test/unit/test_report.py::test_the_report_renders_in_headless_chromium
@@ -138,7 +138,7 @@ lint: $(STAMP)
 
 # ruff first, pytest last (so its summary closes the output); fail if any fails.
 # make test runs every test in two passes: the in-process ones (unit, ros, install, golden)
-# on both cores as make test-fast does (--dist loadgroup: the tests of a module that makes a
+# on both cores, TEST_JOBS workers (--dist loadgroup: the tests of a module that makes a
 # fixture for all of them run in one worker, test/conftest.py), then the multi-process DDS
 # and cluster ones in one process: they are timed on 2 cores, and they are most of its time.
 # One pass that selects no test (exit 5: PYTEST_ARGS naming tests of the other) is no failure;

@@ -14,8 +14,9 @@ alphas: [0.005, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 
 runs: 100
 trials: 10
 first_n: 10
-max_steps: 2000         # a fair walk from the centre outlasts 2,000 steps with probability 1.7e-9, so in
-                         # 306,000 trials the cap never binds; it bounds the recording at 12 GB (10,000: 61 GB)
+max_steps: 2000         # a fair walk from the centre outlasts 2,000 steps with probability 1.7e-9; the
+                         # longest of the sweep's trials took 1,279 (the cap did not bind: the results equal
+                         # those at 10,000). The cap bounds the recording at 12 GB (10,000: 61 GB).
 capped: count_as_cap
 seed: 1996
 batch_runs: 256

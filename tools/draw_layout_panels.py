@@ -2,16 +2,18 @@
 
 Usage (from the repository root)::
 
-    .venv/bin/python tools/draw_layout_panels.py RECORDING.mcap [--out FILE.png] [--namespace NS]
+    .venv/bin/python tools/draw_layout_panels.py RECORDING.mcap --out FILE.png [--namespace NS]
 
 The layout is the one ``sutton-rl watch --layout`` writes for the recording
 (:func:`sutton_rl.results.layout.recording_layout`).  Each panel of one pair is drawn from the
 message path the layout gives it, read from the recording and decoded with
 ``mcap-ros2-support`` (the recording's ``ros2msg`` schemas, as Foxglove reads them):
 
-* **Plot**: ``y`` against ``x`` of every message of the topic, in the recording's order;
-* **Image**: the last ``value_image`` (``32FC1``, row 0 at the top) in a colour map;
-* **Raw Messages**: the last message's array, as the panel lists it;
+* **Plot**: ``y`` against ``x`` of every message of the topic, in log-time order;
+* **Image**: the last ``value_image`` (``32FC1``, row 0 at the top) twice: as Foxglove's Image
+  panel draws a ``32FC1`` image (grey, the value × 255 clamped to 0–255: it takes no range for
+  ``32FC1``, so a cost-to-go above 1 is white), and in a colour map over its range (the numbers);
+* **Raw Messages**: the first numbers of the last message's array (the panel lists them all);
 * **Table**: the last message's array, one row per element.
 
 Matplotlib draws it, not Foxglove (which could not be run where this was written): the
@@ -60,7 +62,7 @@ def read(recording: Path, topics: set[str]) -> dict[str, list[Any]]:
     out: dict[str, list[Any]] = {t: [] for t in topics}
     with open(recording, "rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-        for _, channel, _, decoded in reader.iter_decoded_messages(topics=sorted(topics), log_time_order=False):
+        for _, channel, _, decoded in reader.iter_decoded_messages(topics=sorted(topics), log_time_order=True):
             out[channel.topic].append(decoded)
     return out
 
@@ -68,11 +70,21 @@ def read(recording: Path, topics: set[str]) -> dict[str, list[Any]]:
 def _pair_panels(doc: dict[str, Any], namespace: str | None) -> list[tuple[str, dict[str, Any]]]:
     panels = [(pid, cfg) for pid, cfg in doc["configById"].items() if not pid.split("!")[1].startswith("sweep")]
     tags = sorted({pid.split("_", 1)[1] for pid, _ in panels})
+    if not tags:
+        raise ValueError("the recording's layout has no pair's panels (only a sweep's)")
     tag = tags[0] if namespace is None else (namespace.strip("/").replace("/", "_") or "root")
     chosen = [(pid, cfg) for pid, cfg in panels if pid.split("_", 1)[1] == tag]
     if not chosen:
         raise ValueError(f"the layout has no panels of the pair {namespace!r} (it has {tags})")
     return chosen
+
+
+def foxglove_grey(image: Any) -> Any:
+    """The grey levels Foxglove's Image panel draws for a ``32FC1`` image: ``value * 255`` clamped to 0-255."""
+    import numpy as np
+
+    # Uint8ClampedArray: clamped, rounded half to even (np.rint), NaN to 0.
+    return np.rint(np.clip(np.nan_to_num(np.asarray(image, dtype=np.float64) * 255.0), 0.0, 255.0)).astype(np.uint8)
 
 
 def panel_data(recording: Path, namespace: str | None = None) -> list[dict[str, Any]]:
@@ -137,28 +149,38 @@ def draw(recording: Path, out: Path, namespace: str | None = None) -> Path:
             ax.set_xlabel(d["source"][0])
             ax.set_ylabel(d["source"][1])
         elif kind == "Image":
-            mesh = ax.imshow(d["image"], cmap="turbo", origin="upper")
-            fig.colorbar(mesh, ax=ax, fraction=0.046, pad=0.04, label="cost-to-go (-max_a Q)")
-            h, w = d["image"].shape
-            ax.set_xlabel(f"{d['source']} ({d['encoding']}, {w} x {h}; the last of {d['messages']})")
-            ax.set_xticks([])
-            ax.set_yticks([])
+            img = d["image"]
+            h, w = img.shape
+            ax.axis("off")
+            grey = ax.inset_axes((0.0, 0.12, 0.46, 0.8))
+            grey.imshow(foxglove_grey(img), cmap="gray", vmin=0, vmax=255, origin="upper")
+            grey.set_title("as Foxglove draws 32FC1:\nvalue x 255, clamped", fontsize=8)
+            mapped = ax.inset_axes((0.52, 0.12, 0.46, 0.8))
+            mesh = mapped.imshow(img, cmap="turbo", origin="upper")
+            mapped.set_title(f"the numbers: {img.min() + 0.0:.3g} to {img.max():.3g}", fontsize=8)
+            fig.colorbar(mesh, ax=mapped, fraction=0.046, pad=0.04, label="cost-to-go (-max_a Q)")
+            for a in (grey, mapped):
+                a.set_xticks([])
+                a.set_yticks([])
+            ax.text(0.0, 0.0, f"{d['source']} ({d['encoding']}, {w} x {h}; the last of {d['messages']} messages)",
+                    family="monospace", fontsize=8, transform=ax.transAxes)
         else:
             data = d["data"]
             ax.axis("off")
             if kind == "RawMessages":
                 head = ", ".join(f"{v:g}" for v in data[:24])
-                text = f"{d['source']}  (message {d['messages']}, {data.size} numbers)\n\n" + textwrap.fill(
+                text = textwrap.fill(f"{d['source']}: the last of {d['messages']} messages, {data.size} numbers "
+                                     "(the panel lists all of them)", 60) + "\n\n" + textwrap.fill(
                     f"[{head}{', ...' if data.size > 24 else ''}]", 60)
                 ax.text(0.0, 1.0, text, va="top", family="monospace", fontsize=8, transform=ax.transAxes)
             else:
-                rows = [[str(i), f"{v:g}", contract.SUMMARY_FIELDS[i] if i < len(contract.SUMMARY_FIELDS) else ""]
-                        for i, v in enumerate(data)]
-                table = ax.table(cellText=rows, colLabels=["index", "value", "(field, docs/TOPICS.md)"],
-                                 loc="upper center", cellLoc="left")
+                rows = [[str(i), f"{v:g}"] for i, v in enumerate(data)]
+                table = ax.table(cellText=rows, colLabels=["index", "value"], loc="upper center", cellLoc="left")
                 table.scale(1.0, 1.3)
-                ax.text(0.0, 0.05, f"{d['source']}, message {d['messages']}", family="monospace", fontsize=8,
-                        transform=ax.transAxes)
+                fields = ", ".join(contract.SUMMARY_FIELDS)
+                ax.text(0.0, 0.05, textwrap.fill(f"{d['source']}: the last of {d['messages']} messages (the "
+                                                 f"fields: {fields})", 60),
+                        family="monospace", fontsize=8, transform=ax.transAxes)
         ax.set_title(f"{kind}: {d['title']}", fontsize=10)
     fig.suptitle(f"What each panel of the layout shows, drawn from {recording.name} "
                  "(matplotlib, not a Foxglove screenshot)", fontsize=10)
@@ -173,7 +195,7 @@ def draw(recording: Path, out: Path, namespace: str | None = None) -> Path:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("recording", type=Path)
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures" / "foxglove_layout_panels.png")
+    ap.add_argument("--out", type=Path, required=True, help="the PNG to write (docs/figures/foxglove_layout_panels.png)")
     ap.add_argument("--namespace", default=None, help="the pair whose panels to draw (default: the first)")
     args = ap.parse_args(argv)
     try:

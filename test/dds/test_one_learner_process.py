@@ -74,20 +74,25 @@ def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_l
         first.wait(10)
         heir_learner = _learner(heir, tmp_path / "heir.log", TRIALS)
         children.append(heir_learner)
+        listed_dead = None  # did the observer still list the killed learner when the heir's run began?
+
+        def look() -> None:
+            nonlocal listed_dead
+            executor.spin_once(timeout_sec=0.05)
+            if listed_dead is None and "plant found" in heir_learner.output():  # its run began (its own log)
+                listed_dead = ("learner", heir) in node.get_node_names_and_namespaces()
+
         # "At once" means both are up before their plant: a twin started later than the other's
         # whole run (a loaded machine's process start) would find no one to wait for, rightly.
         end = time.monotonic() + 60
         while node.get_node_names_and_namespaces().count(("learner", twins)) < 2:
             assert time.monotonic() < end and a.poll() is None and b.poll() is None, [t.output() for t in (a, b)]
-            executor.spin_once(timeout_sec=0.05)
+            look()
         children.append(_plant(twins, tmp_path / "plant_twins.log"))
-        listed_dead = None  # did the observer still list the killed learner when the heir's run began?
         end = time.monotonic() + OTHER_LEARNER_WAIT_S + 60
         while any(c.poll() is None for c in (a, b, heir_learner)):
             assert time.monotonic() < end, "\n".join(c.output()[-1500:] for c in (a, b, heir_learner))
-            executor.spin_once(timeout_sec=0.05)
-            if listed_dead is None and "plant found" in heir_learner.output():  # its run began (its own log)
-                listed_dead = ("learner", heir) in node.get_node_names_and_namespaces()
+            look()
     finally:
         stop_all(children)
         executor.shutdown()

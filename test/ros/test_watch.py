@@ -255,14 +255,13 @@ def test_discovery_follows_a_pair_that_appears(tmp_path):
 
 @pytest.mark.slow  # the module's learning pair and watch: ~9 s
 def test_the_panels_picture_shows_the_recordings_numbers(served, tmp_path):
-    """tools/draw_layout_panels.py (RECORDING.md's picture): each panel's numbers are the recording's."""
+    """tools/draw_layout_panels.py (RECORDING.md's picture): each panel's numbers are the pair's."""
     import importlib.util
     from pathlib import Path
 
     from matplotlib.image import imread
-    from recordings import _read_all
 
-    from sutton_rl.results.value import cost_grid, value_image
+    from sutton_rl.results.value import cost_grid, decode_learning_curve, value_image
 
     path = Path(__file__).resolve().parents[2] / "tools" / "draw_layout_panels.py"
     spec = importlib.util.spec_from_file_location("draw_layout_panels", path)
@@ -271,18 +270,19 @@ def test_the_panels_picture_shows_the_recordings_numbers(served, tmp_path):
     panels = tool.panel_data(served["recording"])
     assert [d["kind"] for d in panels] == ["Plot", "Image", "RawMessages", "Table"]
     plot, image, raw, table = panels
-    _, _, _, msgs = _read_all(served["recording"])
-    summary_topic = plot["source"][0].rpartition(".data")[0]
-    summaries = [np.array(d.data) for t, _, _, _, d in msgs if t == summary_topic]
+    # What the early viewer got live, decoded by the contract's codec (not the recording's decoder).
+    summaries = [contract.decode_multiarray(m)[2] for m in served["early"].got("/trial_summary")]
     assert len(summaries) == TRIALS
     np.testing.assert_array_equal(plot["x"], [s[1] for s in summaries])
     np.testing.assert_array_equal(plot["y"], [s[2] for s in summaries])
     np.testing.assert_array_equal(table["data"], summaries[-1])
-    curves = [np.array(d.data) for t, _, _, _, d in msgs if t + ".data" == raw["source"]]
-    np.testing.assert_array_equal(raw["data"], curves[-1])
+    curve = decode_learning_curve(served["early"].got("/learning_curve")[-1])
+    np.testing.assert_array_equal(raw["data"], np.asarray(curve, dtype=float).ravel())
     cfg = served["config"]
     dims, off, data = contract.decode_multiarray(served["weights"][-1])
     want = value_image(cost_grid(np.array(data[off:]).reshape(dims[0][1], dims[1][1]), cfg.agent, cfg.task.name))
-    np.testing.assert_array_equal(image["image"], want)  # the final weights' image, computed offline
+    np.testing.assert_array_equal(image["image"], want)  # the final weights' image, computed offline, row 0 on top
+    grey = tool.foxglove_grey(np.array([[-1.0, 0.0, 0.5], [1.0, 63.5, np.nan]], dtype=np.float32))
+    assert grey.tolist() == [[0, 0, 128], [255, 255, 0]]  # Foxglove's 32FC1: value x 255, clamped
     png = imread(tool.draw(served["recording"], tmp_path / "panels.png"))
     assert png.shape[0] > 500 and png.shape[1] > 700 and png[..., :3].std() > 0.05

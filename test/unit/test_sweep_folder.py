@@ -285,9 +285,13 @@ def test_every_shipped_sweep_passes_the_size_check_and_memory_and_disk_are_check
     # docs/SWEEPS.md: every shipped sweep runs on a machine with this much memory and disk free
     # (stated, not this machine's: a test that depends on the free disk fails where it is short).
     memory, disk = 8 * 2**30, 32 * 10**9
+    bounds = {}
     for f in sorted(CONFIG.glob("sweep_*.yaml")):
         s = load_sweep(f)
+        bounds[f.name] = sweep_size(s, s.record).mcap_bytes
         assert refusal(sweep_size(s, s.record), tmp_path / s.name, memory=memory, disk=disk) is None, f.name
+    largest = max(bounds, key=bounds.get)  # docs/SWEEPS.md names it and its bound
+    assert (largest, round(bounds[largest] / 1e9)) == ("sweep_figure6_puddle_world.yaml", 24), bounds
     s = load_sweep(CONFIG / "sweep_small.yaml")
     size = sweep_size(s, True)
     assert "memory" in refusal(size, tmp_path, memory=size.memory_bytes - 1)
