@@ -32,30 +32,25 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from sutton_rl import contract  # noqa: E402
-from sutton_rl.results.layout import recording_layout  # noqa: E402
+from sutton_rl.results.layout import (  # noqa: E402
+    pair_panels,
+    panel_sources,
+    path_topic,
+    path_value,
+    recording_pairs,
+    recording_topics,
+)
 
 
 def _topic_of(path: str, topics: set[str]) -> str:
-    """The topic a message path starts with (the longest that matches)."""
-    for t in sorted(topics, key=len, reverse=True):
-        if path == t or path.startswith(t + "."):
-            return t
-    raise ValueError(f"{path}: the recording has no such topic")
-
-
-def resolve(message: Any, tail: str) -> Any:
-    """``data[2]`` of a decoded message: fields and indices, as Foxglove's message paths."""
-    value = message
-    for part in tail.split(".") if tail else []:
-        name, _, index = part.partition("[")
-        value = getattr(value, name)
-        if index:
-            value = value[int(index.rstrip("]"))]
-    return value
+    topic = path_topic(path, topics)
+    if topic is None:
+        raise ValueError(f"{path}: the recording has no such topic")
+    return topic
 
 
 def read(recording: Path, topics: set[str]) -> dict[str, list[Any]]:
-    """Every decoded message of ``topics``, in the file's order."""
+    """Every decoded message of ``topics``, in log-time order."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -67,16 +62,15 @@ def read(recording: Path, topics: set[str]) -> dict[str, list[Any]]:
     return out
 
 
-def _pair_panels(doc: dict[str, Any], namespace: str | None) -> list[tuple[str, dict[str, Any]]]:
-    panels = [(pid, cfg) for pid, cfg in doc["configById"].items() if not pid.split("!")[1].startswith("sweep")]
-    tags = sorted({pid.split("_", 1)[1] for pid, _ in panels})
-    if not tags:
-        raise ValueError("the recording's layout has no pair's panels (only a sweep's)")
-    tag = tags[0] if namespace is None else (namespace.strip("/").replace("/", "_") or "root")
-    chosen = [(pid, cfg) for pid, cfg in panels if pid.split("_", 1)[1] == tag]
-    if not chosen:
-        raise ValueError(f"the layout has no panels of the pair {namespace!r} (it has {tags})")
-    return chosen
+def _pair_panels(recording: Path, namespace: str | None) -> list[tuple[str, dict[str, Any]]]:
+    """The layout's panels of the pair ``namespace`` (None: the first the recording holds)."""
+    found, _ = recording_pairs([recording])
+    if not found:
+        raise ValueError("the recording holds no pair's views (trial_summary, value_image, learning_curve)")
+    ns = found[0] if namespace is None else ("/" + namespace.strip("/") if namespace.strip("/") else "")
+    if ns not in found:
+        raise ValueError(f"the recording holds no views of the pair {namespace!r} (it has {[f or '/' for f in found]})")
+    return pair_panels(ns)
 
 
 def foxglove_grey(image: Any) -> Any:
@@ -91,17 +85,9 @@ def panel_data(recording: Path, namespace: str | None = None) -> list[dict[str, 
     """What each panel of one pair shows: ``kind``, ``title``, ``source`` and its numbers."""
     import numpy as np
 
-    from sutton_rl.results.layout import recording_topics
-
-    panels = _pair_panels(recording_layout([recording]), namespace)
+    panels = _pair_panels(recording, namespace)
     topics = set(recording_topics(recording))
-    needed = set()
-    for _, cfg in panels:
-        for src in [p["value"] for p in cfg.get("paths", [])] + [cfg.get("xAxisPath", {}).get("value", "")] \
-                + [cfg.get("topicPath", ""), cfg.get("imageMode", {}).get("imageTopic", "")]:
-            if src:
-                needed.add(_topic_of(src, topics))
-    msgs = read(recording, needed)
+    msgs = read(recording, {_topic_of(src, topics) for _, src in panel_sources({"configById": dict(panels)})})
     out = []
     for pid, cfg in panels:
         kind = pid.split("!")[0]
@@ -110,21 +96,19 @@ def panel_data(recording: Path, namespace: str | None = None) -> list[dict[str, 
             y_src, x_src = cfg["paths"][0]["value"], cfg["xAxisPath"]["value"]
             t = _topic_of(y_src, topics)
             d.update(source=(x_src, y_src), messages=len(msgs[t]),
-                     x=np.array([float(resolve(m, x_src[len(t) + 1:])) for m in msgs[t]]),
-                     y=np.array([float(resolve(m, y_src[len(t) + 1:])) for m in msgs[t]]))
+                     x=np.array([float(path_value(m, x_src, t)) for m in msgs[t]]),
+                     y=np.array([float(path_value(m, y_src, t)) for m in msgs[t]]))
         elif kind == "Image":
             t = cfg["imageMode"]["imageTopic"]
             last = msgs[t][-1]
-            if last.encoding != "32FC1":
-                raise ValueError(f"{t}: encoding {last.encoding!r}, not 32FC1")
-            img = np.frombuffer(bytes(last.data), dtype=">f4" if last.is_bigendian else "<f4")
-            d.update(source=t, messages=len(msgs[t]), encoding=last.encoding,
-                     image=img.reshape(last.height, last.step // 4)[:, : last.width])
+            img = contract.Image(last.height, last.width, last.encoding, bytes(last.data), last.step,
+                                 last.is_bigendian).floats()  # ValueError unless 32FC1
+            d.update(source=t, messages=len(msgs[t]), encoding=last.encoding, image=img)
         else:
             src = cfg["topicPath"]
             t = _topic_of(src, topics)
             d.update(source=src, messages=len(msgs[t]),
-                     data=np.asarray(resolve(msgs[t][-1], src[len(t) + 1:]), dtype=float))
+                     data=np.asarray(path_value(msgs[t][-1], src, t), dtype=float))
         out.append(d)
     return out
 

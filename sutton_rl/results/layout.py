@@ -15,7 +15,8 @@ names and types (:mod:`sutton_rl.ros.watch`), so the same file opens a recording
 
 and per sweep a **Raw Messages** panel of ``/sweep_table.data`` (the JSON table) and a
 **Plot** of ``/sweep_progress.data[0]`` (runs done).  :func:`panel_sources` lists each
-panel's topic and message path, which the tests look up in a recording.
+panel's topic and message path, which the tests look up in a recording (:func:`path_topic`,
+:func:`path_value`).
 """
 
 from __future__ import annotations
@@ -103,15 +104,20 @@ def recording_topics(path: str | Path) -> dict[str, str]:
         return out
 
 
-def recording_layout(paths: Iterable[str | Path]) -> dict[str, Any]:
-    """The layout of the pairs (and the sweep) whose topics the recordings hold; ValueError if none."""
+def recording_pairs(paths: Iterable[str | Path]) -> tuple[list[str], bool]:
+    """The namespaces of the pairs whose views the recordings hold, and whether they hold a sweep's topics."""
     topics: dict[str, str] = {}
     for p in paths:
         topics.update(recording_topics(p))
     found = sorted({t.rpartition("/")[0] for t in topics
                     if t.rpartition("/")[2] in PAIR_TOPICS
                     and all(_topic(t.rpartition("/")[0], n) in topics for n in PAIR_TOPICS)})
-    sweep = f"/{SWEEP_TABLE}" in topics and f"/{SWEEP_PROGRESS}" in topics
+    return found, f"/{SWEEP_TABLE}" in topics and f"/{SWEEP_PROGRESS}" in topics
+
+
+def recording_layout(paths: Iterable[str | Path]) -> dict[str, Any]:
+    """The layout of the pairs (and the sweep) whose topics the recordings hold; ValueError if none."""
+    found, sweep = recording_pairs(paths)
     if not found and not sweep:
         raise ValueError(f"the recordings hold no pair with {', '.join(PAIR_TOPICS)} (record them with "
                          f"sutton-rl record, whose default topics include them) and no sweep topics")
@@ -131,6 +137,25 @@ def panel_sources(doc: dict[str, Any]) -> list[tuple[str, str]]:
         if "imageMode" in cfg:
             out.append((pid, cfg["imageMode"]["imageTopic"]))
     return out
+
+
+def path_topic(path: str, topics: Iterable[str]) -> str | None:
+    """The topic a message path (``/ns/trial_summary.data[2]``) reads: the longest of ``topics`` it starts with."""
+    return next((t for t in sorted(topics, key=len, reverse=True) if path == t or path.startswith(t + ".")), None)
+
+
+def path_value(message: Any, path: str, topic: str) -> Any:
+    """The value a message path names in a decoded message of ``topic``: its fields and ``[i]`` indices.
+
+    AttributeError where the path names no field, IndexError where an index is out of range.
+    """
+    value = message
+    for part in path[len(topic):].lstrip(".").split(".") if path != topic else []:
+        name, _, index = part.partition("[")
+        value = getattr(value, name)
+        if index:
+            value = value[int(index.rstrip("]"))]
+    return value
 
 
 def write_layout(path: str | Path, doc: dict[str, Any]) -> Path:

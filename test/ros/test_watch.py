@@ -205,7 +205,7 @@ def test_the_sweep_table_is_the_journal(served):
 def test_each_layout_panel_names_a_topic_and_path_of_the_recording(served):
     from recordings import _read_all
 
-    from sutton_rl.results.layout import panel_sources, recording_layout
+    from sutton_rl.results.layout import panel_sources, path_topic, path_value, recording_layout
 
     doc = recording_layout([served["recording"]])
     sources = panel_sources(doc)
@@ -213,14 +213,9 @@ def test_each_layout_panel_names_a_topic_and_path_of_the_recording(served):
     _, _, _, msgs = _read_all(served["recording"])
     last = {t: d for t, _, _, _, d in msgs}
     for pid, src in sources:
-        topic = next((t for t in sorted(last, key=len, reverse=True) if src == t or src.startswith(t + ".")), None)
+        topic = path_topic(src, last)
         assert topic is not None, f"{pid}: {src} names no topic of the recording"
-        value = last[topic]
-        for part in src[len(topic):].lstrip(".").split(".") if src != topic else []:
-            name, _, index = part.partition("[")
-            value = getattr(value, name)  # AttributeError: the path names no field
-            if index:
-                value = value[int(index.rstrip("]"))]
+        value = path_value(last[topic], src, topic)  # AttributeError: the path names no field
         assert value is not None, f"{pid}: {src}"
 
 

@@ -12,7 +12,7 @@ import pytest
 from tiny_sweep import run_tiny_sweep
 
 from sutton_rl import contract
-from sutton_rl.results.layout import layout, panel_sources, recording_layout, write_layout
+from sutton_rl.results.layout import layout, panel_sources, path_topic, path_value, recording_layout, write_layout
 from sutton_rl.results.sweep_view import (
     PROGRESS_FIELDS,
     RateMeter,
@@ -122,3 +122,20 @@ def test_a_recording_without_the_views_gets_no_layout(tmp_path):
         w.finish()
     with pytest.raises(ValueError, match="no pair with"):
         recording_layout([path])
+
+
+def test_a_message_path_names_its_topic_and_a_value_of_a_message():
+    from types import SimpleNamespace
+
+    topics = ["/p/trial_summary", "/p/trial", "/value_image"]
+    assert path_topic("/p/trial_summary.data[2]", topics) == "/p/trial_summary"  # the longest, not /p/trial
+    assert path_topic("/value_image", topics) == "/value_image"
+    assert path_topic("/p/trial_summaryx.data", topics) is None
+    msg = SimpleNamespace(data=[0.0, 3.0, 41.0], layout=SimpleNamespace(data_offset=0))
+    assert path_value(msg, "/p/trial_summary.data[2]", "/p/trial_summary") == 41.0
+    assert path_value(msg, "/p/trial_summary.layout.data_offset", "/p/trial_summary") == 0
+    assert path_value(msg, "/p/trial_summary", "/p/trial_summary") is msg
+    with pytest.raises(AttributeError):
+        path_value(msg, "/p/trial_summary.nope", "/p/trial_summary")
+    with pytest.raises(IndexError):
+        path_value(msg, "/p/trial_summary.data[3]", "/p/trial_summary")
