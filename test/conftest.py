@@ -204,6 +204,19 @@ def ros_context():
         ctx.try_shutdown()
 
 
+@pytest.fixture
+def own_domain(monkeypatch):
+    """A ROS domain of the test's own (reserved and probed empty), in ``ROS_DOMAIN_ID`` for the
+    processes it starts: no node of an earlier test (one SIGKILLed stays listed until its lease
+    ends), no participant id or shared-memory port an earlier test's processes held, is in it.
+    An rclpy context of the test joins it with ``rclpy.init(domain_id=own_domain)``."""
+    from sutton_rl.ros import domain
+
+    with domain.reserve([d for d in domain.candidates() if d != int(os.environ['ROS_DOMAIN_ID'])]) as lock:
+        monkeypatch.setenv('ROS_DOMAIN_ID', str(lock.domain))
+        yield lock.domain
+
+
 @pytest.fixture(scope='session')
 def ros_domain_id() -> int:
     """The ROS_DOMAIN_ID reserved for this test session."""

@@ -9,7 +9,9 @@
   observer still lists it): the new process never discovered the dead one, so its run
   begins at once and goes on whole.
 
-Both scenarios run side by side, in namespaces of their own, so the test takes one wait.
+Both scenarios run side by side, in namespaces of their own, so the test takes one wait, and in
+a domain of their own: in the session's domain, after the DDS tests before it, the observer once
+did not list a twin in 60 s (CI, with both twins up).
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ def _plant(ns: str, log: Path):
     return start([*_cli(), "plant", "--ros-args", "-r", f"__ns:={ns}", "-p", "max_steps:=30"], log, cwd=REPO_ROOT)
 
 
-def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_lease(ros_context, tmp_path) -> None:
+def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_lease(own_domain, tmp_path) -> None:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64MultiArray
@@ -50,6 +52,8 @@ def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_l
 
     pid = os.getpid()
     twins, heir = f"/one{pid}_twins", f"/one{pid}_heir"
+    ros_context = rclpy.Context()
+    rclpy.init(context=ros_context, domain_id=own_domain)
     node = rclpy.create_node(f"one_learner_observer_{pid}", context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
@@ -74,19 +78,22 @@ def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_l
         first.wait(10)
         heir_learner = _learner(heir, tmp_path / "heir.log", TRIALS)
         children.append(heir_learner)
-        listed_dead = None  # did the observer still list the killed learner when the heir's run began?
+        # Did the observer still list the killed learner after the heir's run began?  Two
+        # entries then are the killed one and the heir (a killed node cannot come back).
+        listed_dead = False
 
         def look() -> None:
             nonlocal listed_dead
             executor.spin_once(timeout_sec=0.05)
-            if listed_dead is None and "plant found" in heir_learner.output():  # its run began (its own log)
-                listed_dead = ("learner", heir) in node.get_node_names_and_namespaces()
+            if not listed_dead and "plant found" in heir_learner.output():  # its run began (its own log)
+                listed_dead = node.get_node_names_and_namespaces().count(("learner", heir)) >= 2
 
         # "At once" means both are up before their plant: a twin started later than the other's
         # whole run (a loaded machine's process start) would find no one to wait for, rightly.
         end = time.monotonic() + 60
         while node.get_node_names_and_namespaces().count(("learner", twins)) < 2:
-            assert time.monotonic() < end and a.poll() is None and b.poll() is None, [t.output() for t in (a, b)]
+            assert time.monotonic() < end and a.poll() is None and b.poll() is None, (
+                node.get_node_names_and_namespaces(), [t.output() for t in (a, b)])
             look()
         children.append(_plant(twins, tmp_path / "plant_twins.log"))
         end = time.monotonic() + OTHER_LEARNER_WAIT_S + 60
@@ -97,6 +104,7 @@ def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_l
         stop_all(children)
         executor.shutdown()
         node.destroy_node()
+        ros_context.try_shutdown()
 
     # Each twin waits for the other; the first whose wait ends refuses its run and exits,
     # and then the other may see it leave and run (or refuse too, if their waits ended together).

@@ -27,7 +27,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from sutton_rl.core.records import ABORTED  # noqa: E402
 from sutton_rl.mcap.reader import load_log  # noqa: E402
 from sutton_rl.processes import Child, start, stop_all  # noqa: E402
-from sutton_rl.ros import domain, experiment_manager  # noqa: E402
+from sutton_rl.ros import experiment_manager  # noqa: E402
 from sutton_rl.ros.graph_backend import GraphBackend, GraphConfig  # noqa: E402
 from sutton_rl.ros.graph_pair import Phase  # noqa: E402
 from sutton_rl.ros.plant_host import HostSpec, PlantHost  # noqa: E402
@@ -294,15 +294,6 @@ def test_existing_pairs_by_namespace_and_by_discovery(tiny, fast_outcomes, tmp_p
         assert all(p.poll() is None for p in procs.procs), "pairs not ours are left running"
     finally:
         procs.close()
-
-
-@pytest.fixture
-def own_domain(monkeypatch):
-    """A domain of its own (reserved and probed empty): no learner of an earlier test, even one
-    SIGKILLed whose participant the graph still lists until its lease ends, can be discovered."""
-    with domain.reserve([d for d in domain.candidates() if d != int(os.environ["ROS_DOMAIN_ID"])]) as lock:
-        monkeypatch.setenv("ROS_DOMAIN_ID", str(lock.domain))
-        yield lock.domain
 
 
 def test_discovery_waits_for_a_first_pair_then_refuses_in_one_line(own_domain):
