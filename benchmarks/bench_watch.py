@@ -1,9 +1,9 @@
 """What ``sutton-rl watch`` costs a learning pair: its steps/s with and without watch, and watch's CPU.
 
 A mountain-car pair (plant and learner processes, lock-step, ``max_steps`` 200 so trials are
-short, ``snapshot_every`` 10 so ``value_image`` flows too) learns on a ROS domain of its own.
+short, ``snapshot_every`` 10 so the value images flow too) learns on a ROS domain of its own.
 Windows of ``--window`` s alternate without and with a ``sutton-rl watch`` process following the
-pair's trial-level channels (``learning_curve``, ``value_image``, ``trial_summary``; no per-step
+pair's trial-level channels (``learning_curve``, both value images, ``trial_summary``; no per-step
 channels) and a Foxglove WebSocket client subscribed to all of them (the order swaps every
 round).  The pair's rate is the steps of the trial summaries that arrive in a window over its
 length; watch's CPU is its user + system time (``/proc/<pid>/stat``) over the window, per

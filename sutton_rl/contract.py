@@ -114,7 +114,7 @@ TRIGGER = "std_srvs/srv/Trigger"
 STATE, REWARD, ACTION = "state", "reward", "action"
 TRIAL_SUMMARY, TRIAL_TRAJECTORY, WEIGHTS, RUN_CONFIG = "trial_summary", "trial_trajectory", "weights", "run_config"
 RESET, START_RUN, STOP_RUN = "reset", "start_run", "stop_run"
-VALUE_IMAGE, LEARNING_CURVE = "value_image", "learning_curve"
+VALUE_IMAGE, VALUE_IMAGE_SCALED, LEARNING_CURVE = "value_image", "value_image_scaled", "learning_curve"
 
 
 @dataclass(frozen=True)
@@ -150,6 +150,8 @@ TOPICS: dict[str, Topic] = {t.name: t for t in (
     Topic(RUN_CONFIG, STRING, LATCHED_QOS, "learner", "JSON of the run's configuration"),
     Topic(VALUE_IMAGE, IMAGE, LATCHED_QOS, "learner",
           "cost-to-go `-max_a Q` on a grid over two state dimensions, `32FC1`, row 0 the top (see below)"),
+    Topic(VALUE_IMAGE_SCALED, IMAGE, LATCHED_QOS, "learner",
+          "`value_image` scaled to `16UC1`: 0 its lowest cost-to-go, 65535 its highest (see below)"),
     Topic(LEARNING_CURVE, FLOAT64_MULTI_ARRAY, LATCHED_QOS, "learner",
           "the run's trial summaries so far, one row each: `[trial × field]`"),
 )}
@@ -160,7 +162,7 @@ TRIAL_TOPICS = (TRIAL_SUMMARY, TRIAL_TRAJECTORY, WEIGHTS)
 #: The views of learning (for rviz, rqt, Foxglove): ``value_image`` on every ``weights``
 #: message, ``learning_curve`` after every trial.  A recorder node records them by default;
 #: the runner's and the sweeps' recordings leave them out (their cost stays as it was).
-VIEW_TOPICS = (VALUE_IMAGE, LEARNING_CURVE)
+VIEW_TOPICS = (VALUE_IMAGE, VALUE_IMAGE_SCALED, LEARNING_CURVE)
 #: ``value_image``: the image's encoding, the grid points per axis (``analyze``'s default grid),
 #: and the ``frame_id`` it carries.  Pixel ``(r, c)`` is ``-max_a Q`` at ``x_{d1} = ys[grid-1-r]``,
 #: ``x_{d0} = xs[c]`` (:mod:`sutton_rl.results.value`): row 0 is the top, the highest ``x_{d1}``,
@@ -168,6 +170,15 @@ VIEW_TOPICS = (VALUE_IMAGE, LEARNING_CURVE)
 VALUE_ENCODING = "32FC1"
 VALUE_GRID = 50
 VALUE_FRAME = "value"
+#: ``value_image_scaled``: the same pixels as 16-bit integers, for viewers that colour-map only
+#: 16-bit images (Foxglove's Image panel draws ``32FC1`` as grey value × 255, clamped:
+#: white above 1).  ``round(SCALED_MAX · (c − lo) / (hi − lo))``, ``lo``/``hi`` the image's
+#: lowest and highest finite cost-to-go; 0 everywhere if they are equal; ``SCALED_MAX`` where
+#: ``c`` is not finite (:func:`sutton_rl.results.value.scaled_image`).
+SCALED_ENCODING = "16UC1"
+SCALED_MAX = 65535
+#: Bytes per pixel and NumPy dtype (little endian) of the image encodings the contract writes.
+IMAGE_ENCODINGS: dict[str, str] = {VALUE_ENCODING: "<f4", SCALED_ENCODING: "<u2"}
 #: ``learning_curve``: its dimension labels (``layout.dim``), rows are ``SUMMARY_FIELDS``.
 LEARNING_CURVE_LABELS = ("trial", "field")
 
@@ -508,13 +519,21 @@ class Image:
     frame_id: str = ""
     stamp: tuple[int, int] = (0, 0)  # (sec, nanosec)
 
-    def floats(self) -> np.ndarray:
-        """``float32[height, width]`` of a ``32FC1`` image (a read-only view)."""
-        if self.encoding != VALUE_ENCODING or self.step != 4 * self.width:
-            raise ValueError(f"an image of encoding {self.encoding!r}, step {self.step}: expected "
-                             f"{VALUE_ENCODING}, step 4 × width")
-        dt = ">f4" if self.is_bigendian else "<f4"
+    def pixels(self) -> np.ndarray:
+        """``float32[height, width]`` of a ``32FC1`` image, ``uint16`` of a ``16UC1`` one (a read-only view)."""
+        dt = IMAGE_ENCODINGS.get(self.encoding)
+        size = np.dtype(dt).itemsize if dt else 0
+        if dt is None or self.step != size * self.width:
+            raise ValueError(f"an image of encoding {self.encoding!r}, step {self.step}: expected one of "
+                             f"{', '.join(IMAGE_ENCODINGS)}, step (bytes per pixel) × width")
+        dt = (">" if self.is_bigendian else "<") + dt[1:]
         return np.frombuffer(self.data, dtype=dt, count=self.height * self.width).reshape(self.height, self.width)
+
+    def floats(self) -> np.ndarray:
+        """``float32[height, width]`` of a ``32FC1`` image (a read-only view); ValueError for another encoding."""
+        if self.encoding != VALUE_ENCODING:
+            raise ValueError(f"an image of encoding {self.encoding!r}: expected {VALUE_ENCODING}")
+        return self.pixels()
 
 
 def _cdr_string(out: bytearray, text: str) -> None:
@@ -523,9 +542,13 @@ def _cdr_string(out: bytearray, text: str) -> None:
     out += _U32.pack(len(raw)) + raw
 
 
-def encode_image(image: np.ndarray, frame_id: str = VALUE_FRAME, stamp: tuple[int, int] = (0, 0)) -> bytes:
-    """CDR bytes of a ``32FC1`` ``sensor_msgs/msg/Image`` of ``float32[height, width]`` ``image`` (little endian)."""
-    arr = np.ascontiguousarray(image, dtype="<f4")
+def encode_image(image: np.ndarray, frame_id: str = VALUE_FRAME, stamp: tuple[int, int] = (0, 0),
+                 encoding: str = VALUE_ENCODING) -> bytes:
+    """CDR bytes of a ``sensor_msgs/msg/Image`` of a 2-D ``image`` (little endian): ``32FC1`` by default,
+    or ``16UC1`` (``uint16`` pixels, cast as they are; :func:`sutton_rl.results.value.scaled_image`)."""
+    if encoding not in IMAGE_ENCODINGS:
+        raise ValueError(f"image encoding {encoding!r}: expected one of {', '.join(IMAGE_ENCODINGS)}")
+    arr = np.ascontiguousarray(image, dtype=IMAGE_ENCODINGS[encoding])
     if arr.ndim != 2:
         raise ValueError(f"an image of shape {arr.shape}: expected 2-D")
     h, w = arr.shape
@@ -534,10 +557,10 @@ def encode_image(image: np.ndarray, frame_id: str = VALUE_FRAME, stamp: tuple[in
     _cdr_string(out, frame_id)
     out += bytes(-(len(out) - 4) % 4)
     out += _U32X2.pack(h, w)
-    _cdr_string(out, VALUE_ENCODING)
+    _cdr_string(out, encoding)
     out += b"\0"  # is_bigendian
     out += bytes(-(len(out) - 4) % 4)
-    out += _U32X2.pack(4 * w, arr.nbytes)
+    out += _U32X2.pack(arr.itemsize * w, arr.nbytes)
     out += memoryview(arr).cast("B")
     return bytes(out)
 

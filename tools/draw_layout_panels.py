@@ -10,9 +10,11 @@ message path the layout gives it, read from the recording and decoded with
 ``mcap-ros2-support`` (the recording's ``ros2msg`` schemas, as Foxglove reads them):
 
 * **Plot**: ``y`` against ``x`` of every message of the topic, in log-time order;
-* **Image**: the last ``value_image`` (``32FC1``, row 0 at the top) twice: as Foxglove's Image
-  panel draws a ``32FC1`` image (grey, the value × 255 clamped to 0–255: it takes no range for
-  ``32FC1``, so a cost-to-go above 1 is white), and in a colour map over its range (the numbers);
+* **Image**: the last image of the panel's topic (row 0 at the top) as the panel draws it:
+  ``value_image_scaled`` (``16UC1``) in the colour map and range of the panel's settings
+  (Turbo over 0–65535), or, for a recording without it, ``value_image`` (``32FC1``) as
+  Foxglove draws ``32FC1`` (grey, the value × 255 clamped to 0–255: white above 1); beside it
+  the last ``value_image`` in Turbo over its own range, with its numbers;
 * **Raw Messages**: the first numbers of the last message's array (the panel lists them all);
 * **Table**: the last message's array, one row per element.
 
@@ -37,7 +39,7 @@ from sutton_rl.results.layout import (  # noqa: E402
     panel_sources,
     path_topic,
     path_value,
-    recording_pairs,
+    recording_images,
     recording_topics,
 )
 
@@ -64,13 +66,18 @@ def read(recording: Path, topics: set[str]) -> dict[str, list[Any]]:
 
 def _pair_panels(recording: Path, namespace: str | None) -> list[tuple[str, dict[str, Any]]]:
     """The layout's panels of the pair ``namespace`` (None: the first the recording holds)."""
-    found, _ = recording_pairs([recording])
+    found, _ = recording_images([recording])
     if not found:
-        raise ValueError("the recording holds no pair's views (trial_summary, value_image, learning_curve)")
-    ns = found[0] if namespace is None else ("/" + namespace.strip("/") if namespace.strip("/") else "")
+        raise ValueError("the recording holds no pair's views (trial_summary, a value image, learning_curve)")
+    ns = next(iter(found)) if namespace is None else ("/" + namespace.strip("/") if namespace.strip("/") else "")
     if ns not in found:
         raise ValueError(f"the recording holds no views of the pair {namespace!r} (it has {[f or '/' for f in found]})")
-    return pair_panels(ns)
+    return pair_panels(ns, found[ns])
+
+
+def _pixels(msg: Any) -> Any:
+    """The pixels of a decoded ``sensor_msgs/msg/Image`` (``32FC1`` or ``16UC1``)."""
+    return contract.Image(msg.height, msg.width, msg.encoding, bytes(msg.data), msg.step, msg.is_bigendian).pixels()
 
 
 def foxglove_grey(image: Any) -> Any:
@@ -87,7 +94,10 @@ def panel_data(recording: Path, namespace: str | None = None) -> list[dict[str, 
 
     panels = _pair_panels(recording, namespace)
     topics = set(recording_topics(recording))
-    msgs = read(recording, {_topic_of(src, topics) for _, src in panel_sources({"configById": dict(panels)})})
+    wanted = {_topic_of(src, topics) for _, src in panel_sources({"configById": dict(panels)})}
+    images = [cfg["imageMode"]["imageTopic"] for _, cfg in panels if "imageMode" in cfg]
+    floats = {t: t.rpartition("/")[0] + "/" + contract.VALUE_IMAGE for t in images}
+    msgs = read(recording, wanted | {f for f in floats.values() if f in topics})
     out = []
     for pid, cfg in panels:
         kind = pid.split("!")[0]
@@ -99,11 +109,13 @@ def panel_data(recording: Path, namespace: str | None = None) -> list[dict[str, 
                      x=np.array([float(path_value(m, x_src, t)) for m in msgs[t]]),
                      y=np.array([float(path_value(m, y_src, t)) for m in msgs[t]]))
         elif kind == "Image":
-            t = cfg["imageMode"]["imageTopic"]
+            mode = cfg["imageMode"]
+            t = mode["imageTopic"]
             last = msgs[t][-1]
-            img = contract.Image(last.height, last.width, last.encoding, bytes(last.data), last.step,
-                                 last.is_bigendian).floats()  # ValueError unless 32FC1
-            d.update(source=t, messages=len(msgs[t]), encoding=last.encoding, image=img)
+            d.update(source=t, messages=len(msgs[t]), encoding=last.encoding, image=_pixels(last),
+                     colours={k: mode[k] for k in ("colorMode", "colorMap", "minValue", "maxValue") if k in mode})
+            if msgs.get(floats[t]):
+                d["floats"] = _pixels(msgs[floats[t]][-1])  # the numbers (value_image)
         else:
             src = cfg["topicPath"]
             t = _topic_of(src, topics)
@@ -133,17 +145,27 @@ def draw(recording: Path, out: Path, namespace: str | None = None) -> Path:
             ax.set_xlabel(d["source"][0])
             ax.set_ylabel(d["source"][1])
         elif kind == "Image":
-            img = d["image"]
+            img, colours = d["image"], d["colours"]
             h, w = img.shape
             ax.axis("off")
-            grey = ax.inset_axes((0.0, 0.12, 0.46, 0.8))
-            grey.imshow(foxglove_grey(img), cmap="gray", vmin=0, vmax=255, origin="upper")
-            grey.set_title("as Foxglove draws 32FC1:\nvalue x 255, clamped", fontsize=8)
-            mapped = ax.inset_axes((0.52, 0.12, 0.46, 0.8))
-            mesh = mapped.imshow(img, cmap="turbo", origin="upper")
-            mapped.set_title(f"the numbers: {img.min() + 0.0:.3g} to {img.max():.3g}", fontsize=8)
-            fig.colorbar(mesh, ax=mapped, fraction=0.046, pad=0.04, label="cost-to-go (-max_a Q)")
-            for a in (grey, mapped):
+            panel = ax.inset_axes((0.0, 0.12, 0.42, 0.8))
+            if d["encoding"] == contract.SCALED_ENCODING:
+                panel.imshow(img, cmap=colours.get("colorMap", "gray"), vmin=colours.get("minValue", 0),
+                             vmax=colours.get("maxValue", 10000), origin="upper")  # Foxglove's 16UC1 defaults
+                panel.set_title(f"the panel: {colours.get('colorMap', 'grey')} over "
+                                f"{colours.get('minValue', 0)}-{colours.get('maxValue', 10000)}", fontsize=8)
+            else:
+                panel.imshow(foxglove_grey(img), cmap="gray", vmin=0, vmax=255, origin="upper")
+                panel.set_title("the panel: Foxglove draws 32FC1\nas value x 255, clamped", fontsize=8)
+            shown = [panel]
+            if "floats" in d:
+                nums = d["floats"]
+                mapped = ax.inset_axes((0.47, 0.12, 0.42, 0.8))
+                mesh = mapped.imshow(nums, cmap="turbo", origin="upper")
+                mapped.set_title(f"value_image: {nums.min() + 0.0:.3g} to {nums.max():.3g}", fontsize=8)
+                fig.colorbar(mesh, cax=ax.inset_axes((0.91, 0.12, 0.03, 0.8)), label="cost-to-go (-max_a Q)")
+                shown.append(mapped)
+            for a in shown:
                 a.set_xticks([])
                 a.set_yticks([])
             ax.text(0.0, 0.0, f"{d['source']} ({d['encoding']}, {w} x {h}; the last of {d['messages']} messages)",

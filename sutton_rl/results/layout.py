@@ -8,7 +8,10 @@ names and types (:mod:`sutton_rl.ros.watch`), so the same file opens a recording
 * **Plot** "steps per trial": ``ns/trial_summary.data[2]`` against ``ns/trial_summary.data[1]``
   (the trial); Foxglove's message paths have no stride, so the plot draws the summaries, not
   the ``learning_curve`` array (a live viewer sees the trials from when it connected);
-* **Image** "value function": ``ns/value_image`` (32FC1, row 0 the top: docs/TOPICS.md);
+* **Image** "value function": ``ns/value_image_scaled`` (16UC1, 0 to 65535 the image's lowest to
+  highest cost-to-go, row 0 the top: docs/TOPICS.md) in the Turbo colour map over 0-65535
+  (:data:`SCALED_VIEW`; Foxglove colour-maps only 16-bit images, and draws ``32FC1`` as grey
+  value × 255, clamped); a recording made without ``value_image_scaled`` gets ``ns/value_image``;
 * **Raw Messages** "learning curve": ``ns/learning_curve.data``, the whole curve so far
   (``[trial × field]``, 8 numbers a trial: docs/TOPICS.md);
 * **Table** "trial summaries": ``ns/trial_summary.data``;
@@ -22,7 +25,7 @@ panel's topic and message path, which the tests look up in a recording (:func:`p
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +34,10 @@ from sutton_rl.files import atomic_write_text
 from sutton_rl.results.sweep_view import SWEEP_PROGRESS, SWEEP_TABLE
 
 #: Topics of a pair a layout shows (their namespace-relative names).
-PAIR_TOPICS = (contract.TRIAL_SUMMARY, contract.VALUE_IMAGE, contract.LEARNING_CURVE)
+PAIR_TOPICS = (contract.TRIAL_SUMMARY, contract.VALUE_IMAGE_SCALED, contract.LEARNING_CURVE)
+#: The Image panel's colour settings for ``value_image_scaled`` (Foxglove's ``imageMode``).
+SCALED_VIEW: dict[str, Any] = {"colorMode": "colormap", "colorMap": "turbo", "minValue": 0,
+                               "maxValue": contract.SCALED_MAX}
 
 
 def _topic(ns: str, name: str) -> str:
@@ -39,10 +45,15 @@ def _topic(ns: str, name: str) -> str:
     return f"{ns}/{name}"
 
 
-def pair_panels(ns: str) -> list[tuple[str, dict[str, Any]]]:
-    """``(panel id, config)`` of one pair's panels."""
+def pair_panels(ns: str, image_name: str = contract.VALUE_IMAGE_SCALED) -> list[tuple[str, dict[str, Any]]]:
+    """``(panel id, config)`` of one pair's panels (its Image panel: ``image_name``, or ``value_image``)."""
+    if image_name not in (contract.VALUE_IMAGE_SCALED, contract.VALUE_IMAGE):
+        raise ValueError(f"image_name = {image_name!r}: expected {contract.VALUE_IMAGE_SCALED} or "
+                         f"{contract.VALUE_IMAGE}")
     tag = ns.strip("/").replace("/", "_") or "root"
-    summary, image, curve = (_topic(ns, t) for t in PAIR_TOPICS)
+    summary, curve = _topic(ns, contract.TRIAL_SUMMARY), _topic(ns, contract.LEARNING_CURVE)
+    image = _topic(ns, image_name)
+    colours = SCALED_VIEW if image_name == contract.VALUE_IMAGE_SCALED else {}
     return [
         (f"Plot!steps_{tag}", {
             "title": f"{ns or '/'}: steps per trial",
@@ -51,7 +62,7 @@ def pair_panels(ns: str) -> list[tuple[str, dict[str, Any]]]:
             "xAxisVal": "custom", "xAxisPath": {"value": f"{summary}.data[1]", "enabled": True},
             "showLegend": True, "showXAxisLabels": True, "showYAxisLabels": True}),
         (f"Image!value_{tag}", {"title": f"{ns or '/'}: value function (cost-to-go)",
-                                "imageMode": {"imageTopic": image}}),
+                                "imageMode": {"imageTopic": image, **colours}}),
         (f"RawMessages!curve_{tag}", {"title": f"{ns or '/'}: learning curve", "topicPath": f"{curve}.data",
                                       "diffEnabled": False, "expansion": "all"}),
         (f"Table!summary_{tag}", {"title": f"{ns or '/'}: trial summaries", "topicPath": f"{summary}.data"}),
@@ -80,9 +91,14 @@ def _split(ids: Sequence[str], direction: str = "row") -> Any:
             "splitPercentage": 100.0 * half / len(ids)}
 
 
-def layout(namespaces: Iterable[str], sweep: bool = False) -> dict[str, Any]:
-    """The layout JSON of the pairs in ``namespaces`` (``""`` or ``"/"``: the root) and a sweep's panels."""
-    panels = [p for ns in namespaces for p in pair_panels(ns)] + (sweep_panels() if sweep else [])
+def layout(namespaces: Iterable[str], sweep: bool = False, images: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The layout JSON of the pairs in ``namespaces`` (``""`` or ``"/"``: the root) and a sweep's panels.
+
+    ``images``: the value image a pair's panel shows (namespace -> topic name; default ``value_image_scaled``).
+    """
+    images = images or {}
+    panels = [p for ns in namespaces for p in pair_panels(ns, images.get(ns, contract.VALUE_IMAGE_SCALED))]
+    panels += sweep_panels() if sweep else []
     if not panels:
         raise ValueError("a layout of no panels: give at least one pair (namespace) or a sweep")
     return {"configById": dict(panels), "globalVariables": {}, "userNodes": {}, "playbackConfig": {"speed": 1.0},
@@ -104,24 +120,38 @@ def recording_topics(path: str | Path) -> dict[str, str]:
         return out
 
 
-def recording_pairs(paths: Iterable[str | Path]) -> tuple[list[str], bool]:
-    """The namespaces of the pairs whose views the recordings hold, and whether they hold a sweep's topics."""
+def recording_images(paths: Iterable[str | Path]) -> tuple[dict[str, str], bool]:
+    """``namespace -> value image`` of the pairs whose views the recordings hold, and whether they hold a sweep's.
+
+    A pair's views are its ``trial_summary``, ``learning_curve`` and ``value_image_scaled``, or
+    ``value_image`` in a recording made before ``value_image_scaled`` was published.
+    """
     topics: dict[str, str] = {}
     for p in paths:
         topics.update(recording_topics(p))
-    found = sorted({t.rpartition("/")[0] for t in topics
-                    if t.rpartition("/")[2] in PAIR_TOPICS
-                    and all(_topic(t.rpartition("/")[0], n) in topics for n in PAIR_TOPICS)})
+    found: dict[str, str] = {}
+    for ns in sorted({t.rpartition("/")[0] for t in topics if t.rpartition("/")[2] == contract.TRIAL_SUMMARY}):
+        if _topic(ns, contract.LEARNING_CURVE) not in topics:
+            continue
+        image = next((n for n in (contract.VALUE_IMAGE_SCALED, contract.VALUE_IMAGE) if _topic(ns, n) in topics), None)
+        if image is not None:
+            found[ns] = image
     return found, f"/{SWEEP_TABLE}" in topics and f"/{SWEEP_PROGRESS}" in topics
+
+
+def recording_pairs(paths: Iterable[str | Path]) -> tuple[list[str], bool]:
+    """The namespaces of the pairs whose views the recordings hold, and whether they hold a sweep's topics."""
+    found, sweep = recording_images(paths)
+    return list(found), sweep
 
 
 def recording_layout(paths: Iterable[str | Path]) -> dict[str, Any]:
     """The layout of the pairs (and the sweep) whose topics the recordings hold; ValueError if none."""
-    found, sweep = recording_pairs(paths)
+    found, sweep = recording_images(paths)
     if not found and not sweep:
         raise ValueError(f"the recordings hold no pair with {', '.join(PAIR_TOPICS)} (record them with "
                          f"sutton-rl record, whose default topics include them) and no sweep topics")
-    return layout(found, sweep)
+    return layout(found, sweep, found)
 
 
 def panel_sources(doc: dict[str, Any]) -> list[tuple[str, str]]:

@@ -5,7 +5,8 @@ Figures 3 and 4), the learner's ``value_image`` topic (:mod:`sutton_rl.ros.learn
 and ``sutton-rl watch``: :func:`cost_grid` from a weight table and the agent's configuration,
 :func:`value_image` the same numbers as the image the topic carries (row 0 the top, the
 highest value of the second state dimension; ``float32``, so float for float the cost cast
-to ``float32``).  :func:`learning_curve` is the ``learning_curve`` message's data: the run's
+to ``float32``), :func:`scaled_image` its 16-bit scaling (``value_image_scaled``, for viewers
+that colour-map only 16-bit images).  :func:`learning_curve` is the ``learning_curve`` message's data: the run's
 trial summaries so far, one row each.  Pure: numpy, the core and the plants' registry.
 """
 
@@ -109,6 +110,26 @@ def cost_grid(weights: np.ndarray, agent: AgentConfig, task: str, grid: int = co
 def value_image(grid: CostGrid) -> np.ndarray:
     """``float32[n, n]``: ``grid.cost`` as the ``value_image`` topic carries it (row 0 the highest ``y``)."""
     return np.ascontiguousarray(grid.cost[::-1], dtype=np.float32)
+
+
+def scaled_image(image: np.ndarray) -> np.ndarray:
+    """``uint16[n, n]``: a :func:`value_image` as ``value_image_scaled`` carries it (:data:`contract.SCALED_MAX`).
+
+    0 is the image's lowest finite cost-to-go and ``SCALED_MAX`` its highest, linearly between
+    (0 everywhere if they are equal); a pixel that is not finite (a diverged run's) is
+    ``SCALED_MAX``.  Per image, so a viewer's colour map spans each image whatever the task's
+    costs; the costs themselves are ``value_image``'s.
+    """
+    img = np.asarray(image, dtype=np.float64)
+    finite = np.isfinite(img)
+    out = np.full(img.shape, contract.SCALED_MAX, dtype=np.uint16)
+    if finite.any():
+        lo, hi = img[finite].min(), img[finite].max()
+        half = hi / 2 - lo / 2  # halves: hi - lo itself can overflow (costs near the float64 limits)
+        scaled = (np.zeros(int(finite.sum())) if half == 0
+                  else np.rint((img[finite] / 2 - lo / 2) / half * contract.SCALED_MAX))
+        out[finite] = np.clip(scaled, 0, contract.SCALED_MAX).astype(np.uint16)
+    return out
 
 
 def image_cost(image: np.ndarray) -> np.ndarray:

@@ -3,7 +3,7 @@
 It subscribes, with *raw* subscriptions (the serialized bytes, never deserialized), to
 namespace-relative topics (default: the contract's, :data:`sutton_rl.contract.TOPICS`:
 ``state``, ``reward``, ``action``, ``trial_summary``, ``trial_trajectory``, ``weights``,
-``value_image``, ``learning_curve``) and writes each message as it crossed the wire with the
+``value_image``, ``value_image_scaled``, ``learning_curve``) and writes each message as it crossed the wire with the
 receive time as ``log_time`` (with ``use_sim_time:=true`` the node's ROS clock when it took the
 message, as ``ros2 bag record --use-sim-time`` does: a lock-step pair's ``clock`` then advances
 it ``clock_dt`` a step) and the

@@ -8,13 +8,13 @@ recorder writes, :func:`sutton_rl.mcap.metadata.message_definition`) and the CDR
 crossed the wire (the ROS subscriptions are raw), so one Foxglove layout
 (:mod:`sutton_rl.results.layout`) serves live and recorded data.
 
-Per pair: ``learning_curve``, ``value_image``, ``trial_summary``, and, with ``step_every`` N > 0,
-every N-th ``state`` and ``action`` message (the channel's metadata says so).  Per sweep:
+Per pair: ``learning_curve``, ``value_image``, ``value_image_scaled``, ``trial_summary``, and, with
+``step_every`` N > 0, every N-th ``state`` and ``action`` message (the channel's metadata says so).  Per sweep:
 ``/sweep_table`` and ``/sweep_progress`` (:mod:`sutton_rl.results.sweep_view`), read from the
 journal without its lock, never changed.
 
 **Late viewers.**  The WebSocket has no latching: the node keeps the latest ``learning_curve``
-(the whole curve so far), ``value_image``, ``sweep_table`` and ``sweep_progress`` and logs them
+(the whole curve so far), the two value images, ``sweep_table`` and ``sweep_progress`` and logs them
 again when a client subscribes to their channel (the SDK's ``ServerListener.on_subscribe``
 queues the channel; the node's thread sends, in order with the live messages).
 The SDK sends a message to every subscriber of its channel, so a viewer already subscribed
@@ -76,9 +76,9 @@ RESEND_PERIOD = 0.05
 _MSG_CLASSES = {contract.FLOAT64_MULTI_ARRAY: Float64MultiArray, contract.INT64_MULTI_ARRAY: Int64MultiArray,
                 contract.IMAGE: Image}
 #: A pair's channels that are a whole state (kept and sent again to a late subscriber).
-LATCHED = (contract.LEARNING_CURVE, contract.VALUE_IMAGE)
+LATCHED = (contract.LEARNING_CURVE, contract.VALUE_IMAGE, contract.VALUE_IMAGE_SCALED)
 #: A pair's trial-level channels (always served) and its per-step ones (``step_every`` > 0).
-PAIR_TOPICS = (contract.TRIAL_SUMMARY, contract.LEARNING_CURVE, contract.VALUE_IMAGE)
+PAIR_TOPICS = (contract.TRIAL_SUMMARY, contract.LEARNING_CURVE, contract.VALUE_IMAGE, contract.VALUE_IMAGE_SCALED)
 STEP_TOPICS = (contract.STATE, contract.ACTION)
 
 

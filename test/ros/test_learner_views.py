@@ -22,7 +22,13 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from sutton_rl import contract  # noqa: E402
 from sutton_rl.mcap.reader import load_log  # noqa: E402
 from sutton_rl.results.curves import value_surface  # noqa: E402
-from sutton_rl.results.value import cost_grid, decode_learning_curve, image_cost, value_image  # noqa: E402
+from sutton_rl.results.value import (  # noqa: E402
+    cost_grid,
+    decode_learning_curve,
+    image_cost,
+    scaled_image,
+    value_image,
+)
 from sutton_rl.runner import run  # noqa: E402
 
 SEED, TRIALS, EVERY, MAX_STEPS = 5, 6, 2, 1000
@@ -47,7 +53,7 @@ def pair(tmp_path_factory):
     out = tmp_path_factory.mktemp("views")
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
-    got: dict[str, list] = {"image": [], "curve": [], "weights": []}
+    got: dict[str, list] = {"image": [], "scaled": [], "curve": [], "weights": []}
     # A deep reader queue: every message the latched publishers get out reaches the test.
     deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -56,6 +62,7 @@ def pair(tmp_path_factory):
         rex = SingleThreadedExecutor(context=ctx)  # the recorder's callbacks take the message info
         obs = rclpy.create_node("observer", context=ctx)
         obs.create_subscription(Image, "value_image", lambda m: got["image"].append(m), deep, raw=True)
+        obs.create_subscription(Image, "value_image_scaled", lambda m: got["scaled"].append(m), deep, raw=True)
         obs.create_subscription(Float64MultiArray, "learning_curve", lambda m: got["curve"].append(m), deep, raw=True)
         obs.create_subscription(Float64MultiArray, "weights", lambda m: got["weights"].append(m), deep, raw=True)
         rec = RecorderNode(context=ctx, parameter_overrides=_params(directory=str(out), label="views"))
@@ -78,6 +85,7 @@ def pair(tmp_path_factory):
         end = time.monotonic() + 120
         want = TRIALS // EVERY  # snapshots after 2, 4 and the run's end (6)
         while not (learner.runs_done and len(got["image"]) >= want and len(got["weights"]) >= want
+                   and len(got["scaled"]) >= want
                    and got["curve"] and decode_learning_curve(got["curve"][-1]).shape[0] == TRIALS):
             assert time.monotonic() < end, f"timed out: {[(k, len(v)) for k, v in got.items()]}"
             spin()
@@ -120,14 +128,18 @@ def test_learning_curve_is_the_runners_trials(pair):
 def test_value_image_is_the_value_function_of_each_snapshot(pair):
     got, config, _ = pair
     res = run(config.task, config.agent, TRIALS, [SEED], return_weights=True)
-    assert len(got["image"]) == len(got["weights"]) == TRIALS // EVERY
-    for raw_img, raw_w in zip(got["image"], got["weights"]):
-        img = contract.decode_image(raw_img)
+    assert len(got["image"]) == len(got["scaled"]) == len(got["weights"]) == TRIALS // EVERY
+    for raw_img, raw_scaled, raw_w in zip(got["image"], got["scaled"], got["weights"]):
+        img, scaled = contract.decode_image(raw_img), contract.decode_image(raw_scaled)
         assert (img.height, img.width, img.encoding, img.step) == (50, 50, "32FC1", 200)
+        assert (scaled.height, scaled.width, scaled.encoding, scaled.step) == (50, 50, "16UC1", 100)
+        assert (scaled.stamp, scaled.frame_id) == (img.stamp, img.frame_id)  # the same snapshot's
         dims, off, data = contract.decode_multiarray(raw_w)
         w = np.array(data[off:]).reshape(dims[0][1], dims[1][1])
         want = value_image(cost_grid(w, config.agent, config.task.name))
         np.testing.assert_array_equal(img.floats(), want)
+        np.testing.assert_array_equal(scaled.pixels(), scaled_image(want))
+        assert scaled.pixels().min() == 0 and scaled.pixels().max() == contract.SCALED_MAX
     # ... and the last is the runner's weights' (the parity of the nodes and the runner).
     final = value_image(cost_grid(res.weights[0].reshape(-1, 3), config.agent, config.task.name))
     np.testing.assert_array_equal(contract.decode_image(got["image"][-1]).floats(), final)
@@ -138,8 +150,16 @@ def test_the_recording_holds_the_views_and_both_decoders_read_them(pair):
     got, config, path = pair
     _, _, _, msgs = _read_all(path)  # mcap-ros2-support's decoder
     images = [(m, d) for t, _, _, m, d in msgs if t == "/value_image"]
+    scaled = [(m, d) for t, _, _, m, d in msgs if t == "/value_image_scaled"]
     curves = [(m, d) for t, _, _, m, d in msgs if t == "/learning_curve"]
-    assert len(images) == TRIALS // EVERY and 1 <= len(curves) <= TRIALS
+    assert len(images) == len(scaled) == TRIALS // EVERY and 1 <= len(curves) <= TRIALS
+    for (m, d), (_, f) in zip(scaled, images):
+        assert (d.height, d.width, d.encoding, d.step, d.header.frame_id) == (50, 50, "16UC1", 100, "value")
+        px = np.frombuffer(bytes(d.data), dtype="<u2").reshape(50, 50)
+        ros = TS.deserialize_cdr(m.data, contract.IMAGE)  # rosbags
+        np.testing.assert_array_equal(np.frombuffer(ros.data.tobytes(), dtype="<u2").reshape(50, 50), px)
+        assert TS.serialize_cdr(ros, contract.IMAGE) == m.data
+        np.testing.assert_array_equal(px, scaled_image(np.frombuffer(bytes(f.data), dtype="<f4").reshape(50, 50)))
     log = load_log(path)
     surface = value_surface(log)  # analyze's value function from the recording's last snapshot
     for m, d in images:

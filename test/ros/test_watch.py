@@ -81,7 +81,7 @@ def served(tmp_path_factory):
 
         early = FoxgloveClient(watch.port)
         clients.append(early)
-        pair = {"/trial_summary", "/learning_curve", "/value_image"}
+        pair = {"/trial_summary", "/learning_curve", "/value_image", "/value_image_scaled"}
         early.wait(lambda: early.topics() >= pair | {"/sweep_table", "/sweep_progress"}, spin, 10, "the channels")
         end = time.monotonic() + 10
         while rec.count_publishers("/state") < 1 and time.monotonic() < end:
@@ -99,11 +99,13 @@ def served(tmp_path_factory):
             return decode_learning_curve(got[-1]).shape[0] if got else 0
 
         early.wait(lambda: learner.runs_done and curve_rows(early) == TRIALS and len(weights) >= TRIALS // EVERY
-                   and len(early.got("/trial_summary")) >= TRIALS and early.got("/value_image"),
+                   and len(early.got("/trial_summary")) >= TRIALS and early.got("/value_image")
+                   and early.got("/value_image_scaled"),
                    spin, 180, f"{TRIALS} trials at the early client")
         late = FoxgloveClient(watch.port)
         clients.append(late)
-        late.wait(lambda: curve_rows(late) == TRIALS and late.got("/value_image") and late.got("/sweep_table")
+        late.wait(lambda: curve_rows(late) == TRIALS and late.got("/value_image") and late.got("/value_image_scaled")
+                  and late.got("/sweep_table")
                   and late.got("/sweep_progress"), spin, 20, "the late client's curve, image and sweep")
         end = time.monotonic() + 1.0  # the recorder's queue drains
         while time.monotonic() < end:
@@ -134,7 +136,8 @@ def test_the_server_offers_nothing_to_act_on_and_the_recordings_schemas(served):
     for client in (served["early"], served["late"]):
         assert client.server_info["capabilities"] == []
         for ch in client.channels.values():
-            name = {"/value_image": contract.IMAGE, "/sweep_table": contract.STRING}.get(
+            name = {"/value_image": contract.IMAGE, "/value_image_scaled": contract.IMAGE,
+                    "/sweep_table": contract.STRING}.get(
                 ch["topic"], contract.FLOAT64_MULTI_ARRAY)
             assert (ch["encoding"], ch["schemaEncoding"], ch["schemaName"]) == ("cdr", "ros2msg", name)
             assert ch["schema"] == message_definition(name)  # the text the recorder writes
@@ -160,7 +163,7 @@ def test_the_curve_is_the_learners_trial_summaries_and_the_runners(served):
 
 @pytest.mark.slow  # the module's learning pair and watch: ~9 s
 def test_the_value_image_is_the_value_function_of_the_weights_float_for_float(served):
-    from sutton_rl.results.value import cost_grid, value_image
+    from sutton_rl.results.value import cost_grid, scaled_image, value_image
 
     cfg = served["config"]
     offline = []
@@ -174,6 +177,11 @@ def test_the_value_image_is_the_value_function_of_the_weights_float_for_float(se
         assert any(np.array_equal(img.floats(), want) for want in offline)
     np.testing.assert_array_equal(images[-1].floats(), offline[-1])
     assert len(offline) == TRIALS // EVERY
+    scaled = [contract.decode_image(m) for m in served["early"].got("/value_image_scaled")]
+    assert scaled and all((i.height, i.width, i.encoding) == (50, 50, "16UC1") for i in scaled)
+    for img in scaled:
+        assert any(np.array_equal(img.pixels(), scaled_image(want)) for want in offline)
+    np.testing.assert_array_equal(scaled[-1].pixels(), scaled_image(offline[-1]))
 
 
 @pytest.mark.slow  # the module's learning pair and watch: ~9 s
@@ -185,6 +193,7 @@ def test_a_viewer_that_joins_after_150_trials_gets_all_150(served):
                                   decode_learning_curve(early.got("/learning_curve")[-1]))
     assert decode_learning_curve(late.got("/learning_curve")[-1]).shape == (TRIALS, 8)
     assert late.got("/value_image")[-1] == early.got("/value_image")[-1]
+    assert late.got("/value_image_scaled")[-1] == early.got("/value_image_scaled")[-1]
 
 
 @pytest.mark.slow  # the module's learning pair and watch: ~9 s
@@ -239,7 +248,8 @@ def test_discovery_follows_a_pair_that_appears(tmp_path):
         while "/pair9" not in watch.pairs:
             assert time.monotonic() < end, watch.pairs
             ex.spin_once(timeout_sec=0.05)
-        assert {"/pair9/trial_summary", "/pair9/value_image", "/pair9/learning_curve"} <= set(watch.relays)
+        assert {"/pair9/trial_summary", "/pair9/value_image", "/pair9/value_image_scaled",
+                "/pair9/learning_curve"} <= set(watch.relays)
         assert not any(t.endswith(("/state", "/action")) for t in watch.relays)  # step channels opt-in
         watch.destroy_node()
         other.destroy_node()
@@ -256,7 +266,7 @@ def test_the_panels_picture_shows_the_recordings_numbers(served, tmp_path):
 
     from matplotlib.image import imread
 
-    from sutton_rl.results.value import cost_grid, decode_learning_curve, value_image
+    from sutton_rl.results.value import cost_grid, decode_learning_curve, scaled_image, value_image
 
     path = Path(__file__).resolve().parents[2] / "tools" / "draw_layout_panels.py"
     spec = importlib.util.spec_from_file_location("draw_layout_panels", path)
@@ -276,7 +286,12 @@ def test_the_panels_picture_shows_the_recordings_numbers(served, tmp_path):
     cfg = served["config"]
     dims, off, data = contract.decode_multiarray(served["weights"][-1])
     want = value_image(cost_grid(np.array(data[off:]).reshape(dims[0][1], dims[1][1]), cfg.agent, cfg.task.name))
-    np.testing.assert_array_equal(image["image"], want)  # the final weights' image, computed offline, row 0 on top
+    # The panel's image is value_image_scaled, colour-mapped over 0-65535; beside it value_image's numbers:
+    # both the final weights', computed offline, row 0 on top.
+    assert (image["source"], image["encoding"]) == ("/value_image_scaled", "16UC1")
+    assert image["colours"] == {"colorMode": "colormap", "colorMap": "turbo", "minValue": 0, "maxValue": 65535}
+    np.testing.assert_array_equal(image["image"], scaled_image(want))
+    np.testing.assert_array_equal(image["floats"], want)
     grey = tool.foxglove_grey(np.array([[-1.0, 0.0, 0.5], [1.0, 63.5, np.nan]], dtype=np.float32))
     assert grey.tolist() == [[0, 0, 128], [255, 255, 0]]  # Foxglove's 32FC1: value x 255, clamped
     png = imread(tool.draw(served["recording"], tmp_path / "panels.png"))

@@ -1,5 +1,6 @@
 """The views' codec and numbers without ROS: ``value_image`` bytes are rosbags' bytes, the image is the
-offline value function row-flipped, the learning curve round-trips, malformed bytes are refused in one line."""
+offline value function row-flipped, ``value_image_scaled`` spans 0-65535 over its finite range, the
+learning curve round-trips, malformed bytes are refused in one line."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from sutton_rl.results.value import (
     encode_learning_curve,
     image_cost,
     learning_curve,
+    scaled_image,
     value_image,
 )
 
@@ -32,6 +34,43 @@ def test_image_bytes_are_rosbags_bytes(shape, frame):
     back = contract.decode_image(raw)
     np.testing.assert_array_equal(back.floats(), img)
     assert back.frame_id == frame and back.stamp == (12, 345)
+
+
+@pytest.mark.parametrize("shape", [(50, 50), (3, 7)])
+def test_a_16UC1_image_is_rosbags_bytes(shape):
+    img = np.random.default_rng(3).integers(0, 65536, size=shape).astype(np.uint16)
+    raw = contract.encode_image(img, stamp=(1, 2), encoding=contract.SCALED_ENCODING)
+    msg = TS.deserialize_cdr(raw, contract.IMAGE)
+    assert (msg.height, msg.width, msg.encoding, msg.step, msg.is_bigendian) == (*shape, "16UC1", 2 * shape[1], 0)
+    assert TS.serialize_cdr(msg, contract.IMAGE) == raw
+    np.testing.assert_array_equal(np.frombuffer(msg.data.tobytes(), dtype="<u2").reshape(shape), img)
+    back = contract.decode_image(raw)
+    np.testing.assert_array_equal(back.pixels(), img)
+    with pytest.raises(ValueError, match="expected 32FC1"):
+        back.floats()
+    with pytest.raises(ValueError, match="image encoding 'mono8'"):
+        contract.encode_image(img, encoding="mono8")
+
+
+def test_the_scaled_image_spans_its_finite_range():
+    img = np.array([[2.0, 4.0], [3.0, 2.5]], dtype=np.float32)
+    got = scaled_image(img)
+    assert got.dtype == np.uint16
+    assert got.tolist() == [[0, 65535], [round(65535 / 2), round(65535 / 4)]]
+    # The same shape whatever the costs' scale and offset: per image.
+    np.testing.assert_array_equal(scaled_image(img * 1000 - 7), got)
+    # Not finite (a diverged run's): the top of the scale; the rest scaled without them.
+    odd = np.array([[np.nan, 1.0], [np.inf, 3.0], [-np.inf, 2.0]], dtype=np.float32)
+    assert scaled_image(odd).tolist() == [[65535, 0], [65535, 65535], [65535, round(65535 / 2)]]
+    assert scaled_image(np.full((2, 2), np.nan)).tolist() == [[65535] * 2] * 2
+    assert scaled_image(np.full((2, 3), 7.5, np.float32)).tolist() == [[0] * 3] * 2  # flat: all 0
+    # Costs near the float32 limits of opposite signs (their difference overflows): still 0 and 65535.
+    big = np.array([[-3.4e38, 3.4e38, 0.0]], dtype=np.float32)
+    assert scaled_image(big).tolist() == [[0, 65535, round(65535 / 2)]]
+    # Monotone: a higher cost is never a lower pixel.
+    r = np.random.default_rng(4).standard_normal((40, 40)).astype(np.float32)
+    order = np.argsort(r, axis=None)
+    assert (np.diff(scaled_image(r).ravel()[order].astype(int)) >= 0).all()
 
 
 @pytest.mark.parametrize("cut", [0, 3, 9, 30, -1])

@@ -92,8 +92,12 @@ def test_a_layout_has_a_panel_per_view_and_no_layout_is_empty(tmp_path):
     assert kinds == ["Image", "Image", "Plot", "Plot", "Plot", "RawMessages", "RawMessages", "RawMessages",
                      "Table", "Table"]
     topics = {src.split(".")[0] for _, src in panel_sources(doc)}
-    assert topics == {"/pair1/trial_summary", "/pair1/value_image", "/pair1/learning_curve", "/trial_summary",
-                      "/value_image", "/learning_curve", "/sweep_table", "/sweep_progress"}
+    assert topics == {"/pair1/trial_summary", "/pair1/value_image_scaled", "/pair1/learning_curve", "/trial_summary",
+                      "/value_image_scaled", "/learning_curve", "/sweep_table", "/sweep_progress"}
+    # The value image in a colour map over the 16-bit scale (Foxglove's settings for 16UC1).
+    image = doc["configById"]["Image!value_pair1"]["imageMode"]
+    assert image == {"imageTopic": "/pair1/value_image_scaled", "colorMode": "colormap", "colorMap": "turbo",
+                     "minValue": 0, "maxValue": contract.SCALED_MAX}
 
     def leaves(node):
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
@@ -122,6 +126,33 @@ def test_a_recording_without_the_views_gets_no_layout(tmp_path):
         w.finish()
     with pytest.raises(ValueError, match="no pair with"):
         recording_layout([path])
+
+
+def _views_recording(path, names):
+    from mcap.writer import Writer
+
+    from sutton_rl.mcap.metadata import message_definition
+
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start("ros2", "test")
+        sids = {t: w.register_schema(t, "ros2msg", message_definition(t).encode())
+                for t in (contract.FLOAT64_MULTI_ARRAY, contract.IMAGE)}
+        for name in names:
+            w.register_channel(f"/p/{name}", "cdr", sids[contract.TOPICS[name].type])
+        w.finish()
+    return path
+
+
+def test_a_recording_made_before_the_scaled_image_gets_the_32_bit_one(tmp_path):
+    new = _views_recording(tmp_path / "new.mcap", ["trial_summary", "learning_curve", "value_image",
+                                                  "value_image_scaled"])
+    old = _views_recording(tmp_path / "old.mcap", ["trial_summary", "learning_curve", "value_image"])
+    assert recording_layout([new])["configById"]["Image!value_p"]["imageMode"]["imageTopic"] == "/p/value_image_scaled"
+    mode = recording_layout([old])["configById"]["Image!value_p"]["imageMode"]
+    assert mode == {"imageTopic": "/p/value_image"}  # no colour settings: they apply to 16-bit images only
+    with pytest.raises(ValueError, match="no pair with"):
+        recording_layout([_views_recording(tmp_path / "none.mcap", ["trial_summary", "learning_curve"])])
 
 
 def test_a_message_path_names_its_topic_and_a_value_of_a_message():
