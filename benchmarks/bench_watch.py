@@ -33,6 +33,7 @@ sys.path.insert(0, str(ROOT / "test" / "support"))
 
 from sutton_rl.processes import start, stop_all  # noqa: E402
 from sutton_rl.ros import domain  # noqa: E402
+from sutton_rl.ros.watch import PAIR_TOPICS  # noqa: E402
 
 CLI = [sys.executable, "-m", "sutton_rl.apps.cli"]
 TICK = os.sysconf("SC_CLK_TCK")
@@ -125,7 +126,7 @@ def main() -> int:
                             assert watch.poll() is None, (out / f"watch{r}.log").read_text()
                             client = FoxgloveClient(args.port)
                             time.sleep(1.0)
-                            if len(client.topics()) == 3:
+                            if client.topics() >= {f"/{t}" for t in PAIR_TOPICS}:
                                 break
                             client.close()
                             assert time.monotonic() < end, (client.topics(), client.errors)
