@@ -181,6 +181,11 @@ SCALED_MAX = 65535
 IMAGE_ENCODINGS: dict[str, str] = {VALUE_ENCODING: "<f4", SCALED_ENCODING: "<u2"}
 #: ``learning_curve``: its dimension labels (``layout.dim``), rows are ``SUMMARY_FIELDS``.
 LEARNING_CURVE_LABELS = ("trial", "field")
+#: ``learning_curve`` is the whole curve, so one after every trial costs O(n) each: after the
+#: first ``CURVE_EVERY_TRIAL`` trials of a run it is published at most every ``CURVE_PERIOD_S``
+#: (steady time) and after the run's last trial (a run of ``trials:=0`` grows without end).
+CURVE_EVERY_TRIAL = 1000
+CURVE_PERIOD_S = 1.0
 
 SERVICES: dict[str, Service] = {s.name: s for s in (
     Service(RESET, TRIGGER, "plant", "draws a start state, publishes `state [k, 0, 0, -1, x…]`, answers `trial=k`"),

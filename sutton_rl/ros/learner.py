@@ -246,6 +246,8 @@ class LearnerNode(Node):
     def _finish_run(self) -> None:
         learner = self.learner
         assert learner is not None
+        if self.context.ok():
+            self.views.flush()  # the whole curve, if its last trial's was held back
         w = learner.weights()
         self._publish_weights(w)
         if self.config.weights_out:

@@ -175,3 +175,37 @@ def test_the_recording_holds_the_views_and_both_decoders_read_them(pair):
     np.testing.assert_array_equal(last_curve, decode_learning_curve(got["curve"][-1]))
     ros = TS.deserialize_cdr(curves[-1][0].data, contract.FLOAT64_MULTI_ARRAY)
     np.testing.assert_array_equal(ros.data.reshape(TRIALS, 8), last_curve)
+
+
+def test_a_long_runs_curve_is_published_at_most_every_period_and_whole_at_its_end(monkeypatch):
+    """Past CURVE_EVERY_TRIAL trials, one learning_curve per CURVE_PERIOD_S (and the run's last)."""
+    from types import SimpleNamespace
+
+    from sutton_rl.ros import learner_views
+
+    sent: list[bytes] = []
+    pub = SimpleNamespace(publish=sent.append)
+    node = SimpleNamespace(create_publisher=lambda *a: pub, get_logger=None, get_clock=None)
+    views = learner_views.LearnerViews(node)
+    clock = [100.0]
+    monkeypatch.setattr(learner_views.time, "monotonic", lambda: clock[0])
+    n = contract.CURVE_EVERY_TRIAL + 50
+
+    def summary(run, k):
+        return np.array([run, k, 10 + k, -10 - k, 1, 0, k, 0], dtype=float)
+
+    for k in range(n):
+        views.trial(summary(0, k))
+        clock[0] += contract.CURVE_PERIOD_S / 8  # eight trials a period (exact in binary)
+    # One message a trial up to CURVE_EVERY_TRIAL, then one every eight trials; not the last one yet.
+    assert len(sent) == contract.CURVE_EVERY_TRIAL + 50 // 8
+    assert decode_learning_curve(sent[-1]).shape[0] < n
+    views.flush()
+    whole = decode_learning_curve(sent[-1])
+    np.testing.assert_array_equal(whole, np.stack([summary(0, k) for k in range(n)]))
+    views.flush()  # nothing held back: nothing sent
+    assert decode_learning_curve(sent[-1]).shape[0] == n and len(sent) == contract.CURVE_EVERY_TRIAL + 50 // 8 + 1
+    views.trial(summary(1, 0))  # a new run: a new curve, sent at once
+    np.testing.assert_array_equal(decode_learning_curve(sent[-1]), summary(1, 0)[None])
+    with pytest.raises(ValueError, match="7 numbers"):
+        views.trial(np.zeros(7))
