@@ -159,8 +159,8 @@ TOPICS: dict[str, Topic] = {t.name: t for t in (
 STEP_TOPICS = (STATE, REWARD, ACTION)
 #: The per-trial topics.
 TRIAL_TOPICS = (TRIAL_SUMMARY, TRIAL_TRAJECTORY, WEIGHTS)
-#: The views of learning (for rviz, rqt, Foxglove): ``value_image`` on every ``weights``
-#: message, ``learning_curve`` after every trial.  A recorder node records them by default;
+#: The views of learning (for rviz, rqt, Foxglove): the value images on every ``weights``
+#: message, ``learning_curve`` after trials.  A recorder node records them by default;
 #: the runner's and the sweeps' recordings leave them out (their cost stays as it was).
 VIEW_TOPICS = (VALUE_IMAGE, VALUE_IMAGE_SCALED, LEARNING_CURVE)
 #: ``value_image``: the image's encoding, the grid points per axis (``analyze``'s default grid),
@@ -170,22 +170,16 @@ VIEW_TOPICS = (VALUE_IMAGE, VALUE_IMAGE_SCALED, LEARNING_CURVE)
 VALUE_ENCODING = "32FC1"
 VALUE_GRID = 50
 VALUE_FRAME = "value"
-#: ``value_image_scaled``: the same pixels as 16-bit integers, for viewers that colour-map only
-#: 16-bit images (Foxglove's Image panel draws ``32FC1`` as grey value × 255, clamped:
-#: white above 1).  ``round(SCALED_MAX · (c − lo) / (hi − lo))``, ``lo``/``hi`` the image's
-#: lowest and highest finite cost-to-go; 0 everywhere if they are equal; ``SCALED_MAX`` where
-#: ``c`` is not finite (:func:`sutton_rl.results.value.scaled_image`).
-SCALED_ENCODING = "16UC1"
-SCALED_MAX = 65535
-#: Bytes per pixel and NumPy dtype (little endian) of the image encodings the contract writes.
+#: ``value_image_scaled``: the pixels as ``16UC1``, 0 to ``SCALED_MAX`` the image's lowest to highest
+#: finite cost (:func:`sutton_rl.results.value.scaled_image`): Foxglove colour-maps 16-bit images only.
+SCALED_ENCODING, SCALED_MAX = "16UC1", 65535
+#: The NumPy dtype (little endian) of each image encoding the contract writes.
 IMAGE_ENCODINGS: dict[str, str] = {VALUE_ENCODING: "<f4", SCALED_ENCODING: "<u2"}
 #: ``learning_curve``: its dimension labels (``layout.dim``), rows are ``SUMMARY_FIELDS``.
 LEARNING_CURVE_LABELS = ("trial", "field")
-#: ``learning_curve`` is the whole curve, so one after every trial costs O(n) each: after the
-#: first ``CURVE_EVERY_TRIAL`` trials of a run it is published at most every ``CURVE_PERIOD_S``
-#: (steady time) and after the run's last trial (a run of ``trials:=0`` grows without end).
-CURVE_EVERY_TRIAL = 1000
-CURVE_PERIOD_S = 1.0
+#: ``learning_curve`` (the whole curve) after each of a run's first ``CURVE_EVERY_TRIAL`` trials,
+#: then at most every ``CURVE_PERIOD_S`` of steady time and after the run's last trial.
+CURVE_EVERY_TRIAL, CURVE_PERIOD_S = 1000, 1.0
 
 SERVICES: dict[str, Service] = {s.name: s for s in (
     Service(RESET, TRIGGER, "plant", "draws a start state, publishes `state [k, 0, 0, -1, x…]`, answers `trial=k`"),
@@ -550,9 +544,10 @@ def _cdr_string(out: bytearray, text: str) -> None:
 def encode_image(image: np.ndarray, frame_id: str = VALUE_FRAME, stamp: tuple[int, int] = (0, 0),
                  encoding: str = VALUE_ENCODING) -> bytes:
     """CDR bytes of a ``sensor_msgs/msg/Image`` of a 2-D ``image`` (little endian): ``32FC1`` by default,
-    or ``16UC1`` (``uint16`` pixels, cast as they are; :func:`sutton_rl.results.value.scaled_image`)."""
-    if encoding not in IMAGE_ENCODINGS:
-        raise ValueError(f"image encoding {encoding!r}: expected one of {', '.join(IMAGE_ENCODINGS)}")
+    or ``16UC1`` of ``uint16`` pixels (:func:`sutton_rl.results.value.scaled_image`; not cast: ValueError)."""
+    if encoding not in IMAGE_ENCODINGS or (encoding == SCALED_ENCODING and np.asarray(image).dtype != np.uint16):
+        raise ValueError(f"an image of {np.asarray(image).dtype} for encoding {encoding!r}: expected 32FC1 (floats) "
+                         "or 16UC1 (uint16)")
     arr = np.ascontiguousarray(image, dtype=IMAGE_ENCODINGS[encoding])
     if arr.ndim != 2:
         raise ValueError(f"an image of shape {arr.shape}: expected 2-D")

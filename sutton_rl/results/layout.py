@@ -34,7 +34,7 @@ from sutton_rl.files import atomic_write_text
 from sutton_rl.results.sweep_view import SWEEP_PROGRESS, SWEEP_TABLE
 
 #: Topics of a pair a layout shows (their namespace-relative names).
-PAIR_TOPICS = (contract.TRIAL_SUMMARY, contract.VALUE_IMAGE_SCALED, contract.LEARNING_CURVE)
+LAYOUT_TOPICS = (contract.TRIAL_SUMMARY, contract.VALUE_IMAGE_SCALED, contract.LEARNING_CURVE)
 #: The Image panel's colour settings for ``value_image_scaled`` (Foxglove's ``imageMode``).
 SCALED_VIEW: dict[str, Any] = {"colorMode": "colormap", "colorMap": "turbo", "minValue": 0,
                                "maxValue": contract.SCALED_MAX}
@@ -139,17 +139,12 @@ def recording_images(paths: Iterable[str | Path]) -> tuple[dict[str, str], bool]
     return found, f"/{SWEEP_TABLE}" in topics and f"/{SWEEP_PROGRESS}" in topics
 
 
-def recording_pairs(paths: Iterable[str | Path]) -> tuple[list[str], bool]:
-    """The namespaces of the pairs whose views the recordings hold, and whether they hold a sweep's topics."""
-    found, sweep = recording_images(paths)
-    return list(found), sweep
-
-
 def recording_layout(paths: Iterable[str | Path]) -> dict[str, Any]:
     """The layout of the pairs (and the sweep) whose topics the recordings hold; ValueError if none."""
     found, sweep = recording_images(paths)
     if not found and not sweep:
-        raise ValueError(f"the recordings hold no pair with {', '.join(PAIR_TOPICS)} (record them with "
+        raise ValueError(f"the recordings hold no pair with {', '.join(LAYOUT_TOPICS)} (or {contract.VALUE_IMAGE}; "
+                         "record them with "
                          f"sutton-rl record, whose default topics include them) and no sweep topics")
     return layout(found, sweep, found)
 

@@ -116,13 +116,13 @@ def scaled_image(image: np.ndarray) -> np.ndarray:
     """``uint16[n, n]``: a :func:`value_image` as ``value_image_scaled`` carries it (:data:`contract.SCALED_MAX`).
 
     0 is the image's lowest finite cost-to-go and ``SCALED_MAX`` its highest, linearly between
-    (0 everywhere if they are equal); a pixel that is not finite (a diverged run's) is
-    ``SCALED_MAX``.  Per image, so a viewer's colour map spans each image whatever the task's
-    costs; the costs themselves are ``value_image``'s.
+    (0 everywhere if they are equal); of a diverged run's pixels, ``-inf`` is 0 and ``+inf`` and
+    NaN are ``SCALED_MAX`` (so the order holds where there is one).  Per image, so a viewer's
+    colour map spans each image whatever the task's costs; the costs are ``value_image``'s.
     """
     img = np.asarray(image, dtype=np.float64)
     finite = np.isfinite(img)
-    out = np.full(img.shape, contract.SCALED_MAX, dtype=np.uint16)
+    out = np.where(img == -np.inf, 0, contract.SCALED_MAX).astype(np.uint16)
     if finite.any():
         lo, hi = img[finite].min(), img[finite].max()
         half = hi / 2 - lo / 2  # halves: hi - lo itself can overflow (costs near the float64 limits)

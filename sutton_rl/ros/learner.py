@@ -135,7 +135,7 @@ class LearnerNode(Node):
         self._lease_sub = self.create_subscription(String, LEASE_TOPIC, self._on_lease, STEP_QOS, raw=True)
         self._action_pub = self.create_publisher(Int64MultiArray, "action", STEP_QOS)
         self._out = RunOutputs(self)
-        self.views = LearnerViews(self)  # value_image, learning_curve
+        self.views = LearnerViews(self)  # value_image, value_image_scaled, learning_curve
         self._reset = self.create_client(Trigger, "reset")
         self.create_service(Trigger, "start_run", self._srv_start)
         self.create_service(Trigger, "stop_run", self._srv_stop)

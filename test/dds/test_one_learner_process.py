@@ -54,15 +54,16 @@ def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_l
     twins, heir = f"/one{pid}_twins", f"/one{pid}_heir"
     ros_context = rclpy.Context()
     rclpy.init(context=ros_context, domain_id=own_domain)
-    node = rclpy.create_node(f"one_learner_observer_{pid}", context=ros_context)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
+    node = executor = None
     summaries: dict[str, list[int]] = {twins: [], heir: []}
-    for ns in summaries:
-        node.create_subscription(Float64MultiArray, f"{ns}/trial_summary",
-                                 lambda m, ns=ns: summaries[ns].append(int(m.data[1])), TRIAL_QOS)
     children = []
     try:
+        node = rclpy.create_node(f"one_learner_observer_{pid}", context=ros_context)
+        executor = SingleThreadedExecutor(context=ros_context)
+        executor.add_node(node)
+        for ns in summaries:
+            node.create_subscription(Float64MultiArray, f"{ns}/trial_summary",
+                                     lambda m, ns=ns: summaries[ns].append(int(m.data[1])), TRIAL_QOS)
         children.append(_plant(heir, tmp_path / "plant_heir.log"))
         first = start([*_cli(), "learner", "--ros-args", "-r", f"__ns:={heir}", "-p", "config_file:=mountain_car.yaml",
                        "-p", "trials:=0"], tmp_path / "first.log", cwd=REPO_ROOT)
@@ -76,17 +77,23 @@ def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_l
         children += [a, b]
         first.send(signal.SIGKILL)  # no word to the graph: it stays listed until its lease ends
         first.wait(10)
+        killed_at = time.monotonic()
         heir_learner = _learner(heir, tmp_path / "heir.log", TRIALS)
         children.append(heir_learner)
         # Did the observer still list the killed learner after the heir's run began?  Two
         # entries then are the killed one and the heir (a killed node cannot come back).
         listed_dead = False
+        seen = {"most listed": 0, "run began after the kill (s)": None}  # for the message if not
 
         def look() -> None:
             nonlocal listed_dead
             executor.spin_once(timeout_sec=0.05)
             if not listed_dead and "plant found" in heir_learner.output():  # its run began (its own log)
-                listed_dead = node.get_node_names_and_namespaces().count(("learner", heir)) >= 2
+                if seen["run began after the kill (s)"] is None:
+                    seen["run began after the kill (s)"] = round(time.monotonic() - killed_at, 1)
+                count = node.get_node_names_and_namespaces().count(("learner", heir))
+                seen["most listed"] = max(seen["most listed"], count)
+                listed_dead = count >= 2
 
         # "At once" means both are up before their plant: a twin started later than the other's
         # whole run (a loaded machine's process start) would find no one to wait for, rightly.
@@ -102,8 +109,10 @@ def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_l
             look()
     finally:
         stop_all(children)
-        executor.shutdown()
-        node.destroy_node()
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
         ros_context.try_shutdown()
 
     # Each twin waits for the other; the first whose wait ends refuses its run and exits,
@@ -120,7 +129,8 @@ def test_a_second_learner_is_refused_and_a_killed_ones_successor_waits_for_its_l
     assert summaries[twins] == ([] if len(refused) == 2 else list(range(TRIALS))), summaries[twins]
     out = heir_learner.output()
     assert heir_learner.returncode == 0, out
-    assert listed_dead, "the killed learner had left the observer's graph before the heir's run began"
+    assert listed_dead, ("the observer never listed the killed learner and the heir at once after the heir's run "
+                         f"began (learners listed in its namespace, and when the run began): {seen}")
     assert "another learner" not in out, out
     # The heir's trials come last, whole (the killed learner's summaries, still in flight at its
     # kill, arrive before them: the observer spins only in the loop above).

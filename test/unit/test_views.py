@@ -48,8 +48,13 @@ def test_a_16UC1_image_is_rosbags_bytes(shape):
     np.testing.assert_array_equal(back.pixels(), img)
     with pytest.raises(ValueError, match="expected 32FC1"):
         back.floats()
-    with pytest.raises(ValueError, match="image encoding 'mono8'"):
+    with pytest.raises(ValueError, match="for encoding 'mono8'"):
         contract.encode_image(img, encoding="mono8")
+    # Floats are not cast to 16 bits (0.2 and 0.9 would be 0, 70000 would wrap): refused.
+    with pytest.raises(ValueError, match="an image of float32 for encoding '16UC1'"):
+        contract.encode_image(np.full((2, 2), 0.9, np.float32), encoding=contract.SCALED_ENCODING)
+    with pytest.raises(ValueError, match="of int64"):
+        contract.encode_image(np.array([[70000]]), encoding=contract.SCALED_ENCODING)
 
 
 def test_the_scaled_image_spans_its_finite_range():
@@ -59,13 +64,13 @@ def test_the_scaled_image_spans_its_finite_range():
     assert got.tolist() == [[0, 65535], [round(65535 / 2), round(65535 / 4)]]
     # The same shape whatever the costs' scale and offset: per image.
     np.testing.assert_array_equal(scaled_image(img * 1000 - 7), got)
-    # Not finite (a diverged run's): the top of the scale; the rest scaled without them.
+    # Not finite (a diverged run's): -inf at the bottom, +inf and NaN at the top; the rest scaled without them.
     odd = np.array([[np.nan, 1.0], [np.inf, 3.0], [-np.inf, 2.0]], dtype=np.float32)
-    assert scaled_image(odd).tolist() == [[65535, 0], [65535, 65535], [65535, round(65535 / 2)]]
+    assert scaled_image(odd).tolist() == [[65535, 0], [65535, 65535], [0, round(65535 / 2)]]
     assert scaled_image(np.full((2, 2), np.nan)).tolist() == [[65535] * 2] * 2
     assert scaled_image(np.full((2, 3), 7.5, np.float32)).tolist() == [[0] * 3] * 2  # flat: all 0
-    # Costs near the float32 limits of opposite signs (their difference overflows): still 0 and 65535.
-    big = np.array([[-3.4e38, 3.4e38, 0.0]], dtype=np.float32)
+    # Costs near the float64 limits of opposite signs (their difference overflows): still 0 and 65535.
+    big = np.array([[-1.7e308, 1.7e308, 0.0]])
     assert scaled_image(big).tolist() == [[0, 65535, round(65535 / 2)]]
     # Monotone: a higher cost is never a lower pixel.
     r = np.random.default_rng(4).standard_normal((40, 40)).astype(np.float32)
