@@ -6,8 +6,9 @@ and ``sutton-rl watch``: :func:`cost_grid` from a weight table and the agent's c
 :func:`value_image` the same numbers as the image the topic carries (row 0 the top, the
 highest value of the second state dimension; ``float32``, so float for float the cost cast
 to ``float32``), :func:`scaled_image` its 16-bit scaling (``value_image_scaled``, for viewers
-that colour-map only 16-bit images).  :func:`learning_curve` is the ``learning_curve`` message's data: the run's
-trial summaries so far, one row each.  Pure: numpy, the core and the plants' registry.
+that colour-map only 16-bit images).  :func:`learning_curve` is the ``learning_curve``
+message's data: the run's trial summaries so far, one row each.  Pure: numpy, the core and the
+plants' registry.
 """
 
 from __future__ import annotations

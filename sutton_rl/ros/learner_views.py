@@ -1,7 +1,8 @@
 """The learner's views of learning: ``value_image`` (and ``value_image_scaled``) and ``learning_curve``.
 
-See docs/TOPICS.md.  :class:`LearnerViews` owns the three publishers; the learner node calls :meth:`LearnerViews.trial`
-after each trial summary it publishes and :meth:`LearnerViews.weights` with each weight snapshot.
+See docs/TOPICS.md.  :class:`LearnerViews` owns the three publishers; the learner node calls
+:meth:`LearnerViews.trial` after each trial summary it publishes and :meth:`LearnerViews.weights`
+with each weight snapshot.
 The numbers come from :mod:`sutton_rl.results.value` (the computation ``analyze`` draws), the
 bytes from the contract's codec, published serialized: rviz, rqt, ``foxglove_bridge`` and
 ``sutton-rl watch`` read them as ordinary ``sensor_msgs/msg/Image`` and
