@@ -545,10 +545,11 @@ def encode_image(image: np.ndarray, frame_id: str = VALUE_FRAME, stamp: tuple[in
                  encoding: str = VALUE_ENCODING) -> bytes:
     """CDR bytes of a ``sensor_msgs/msg/Image`` of a 2-D ``image`` (little endian): ``32FC1`` by default,
     or ``16UC1`` of ``uint16`` pixels (:func:`sutton_rl.results.value.scaled_image`; not cast: ValueError)."""
-    if encoding not in IMAGE_ENCODINGS or (encoding == SCALED_ENCODING and np.asarray(image).dtype != np.uint16):
-        raise ValueError(f"an image of {np.asarray(image).dtype} for encoding {encoding!r}: expected 32FC1 (floats) "
+    given = np.asarray(image)
+    if encoding not in IMAGE_ENCODINGS or (encoding == SCALED_ENCODING and given.dtype != np.uint16):
+        raise ValueError(f"an image of {given.dtype} for encoding {encoding!r}: expected 32FC1 (floats) "
                          "or 16UC1 (uint16)")
-    arr = np.ascontiguousarray(image, dtype=IMAGE_ENCODINGS[encoding])
+    arr = np.ascontiguousarray(given, dtype=IMAGE_ENCODINGS[encoding])
     if arr.ndim != 2:
         raise ValueError(f"an image of shape {arr.shape}: expected 2-D")
     h, w = arr.shape

@@ -35,6 +35,7 @@ sys.path.insert(0, str(ROOT))
 
 from sutton_rl import contract  # noqa: E402
 from sutton_rl.results.layout import (  # noqa: E402
+    SCALED_VIEW,
     pair_panels,
     panel_sources,
     path_topic,
@@ -113,7 +114,7 @@ def panel_data(recording: Path, namespace: str | None = None) -> list[dict[str, 
             t = mode["imageTopic"]
             last = msgs[t][-1]
             d.update(source=t, messages=len(msgs[t]), encoding=last.encoding, image=_pixels(last),
-                     colours={k: mode[k] for k in ("colorMode", "colorMap", "minValue", "maxValue") if k in mode})
+                     colours={k: mode[k] for k in SCALED_VIEW if k in mode})
             if msgs.get(floats[t]):
                 d["floats"] = _pixels(msgs[floats[t]][-1])  # the numbers (value_image)
         else:

@@ -6,14 +6,14 @@ and ``sutton-rl watch``: :func:`cost_grid` from a weight table and the agent's c
 :func:`value_image` the same numbers as the image the topic carries (row 0 the top, the
 highest value of the second state dimension; ``float32``, so float for float the cost cast
 to ``float32``), :func:`scaled_image` its 16-bit scaling (``value_image_scaled``, for viewers
-that colour-map only 16-bit images).  :func:`learning_curve` is the ``learning_curve``
-message's data: the run's trial summaries so far, one row each.  Pure: numpy, the core and the
-plants' registry.
+that colour-map only 16-bit images).  :func:`encode_learning_curve` is the ``learning_curve``
+message of the run's trial summaries so far, one row each (the learner keeps the rows,
+:mod:`sutton_rl.ros.learner_views`).  Pure: numpy, the core and the plants' registry.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -145,17 +145,6 @@ def learning_curve_layout(n_trials: int) -> ArrayLayout:
     return ArrayLayout(((trial, n_trials, n_trials * k), (field, k, k)))
 
 
-def learning_curve(summaries: Sequence[np.ndarray]) -> np.ndarray:
-    """``float64[n, 8]``: the ``learning_curve`` data of the run's summaries so far (``trial_summary`` data)."""
-    k = len(contract.SUMMARY_FIELDS)
-    if not len(summaries):
-        return np.zeros((0, k))
-    out = np.asarray(np.stack([np.asarray(s, dtype=np.float64) for s in summaries]), dtype=np.float64)
-    if out.shape[1] != k:
-        raise ValueError(f"summaries of {out.shape[1]} numbers; a trial summary has {k}")
-    return out
-
-
 def decode_learning_curve(data: bytes) -> np.ndarray:
     """``float64[n, 8]`` of a CDR ``learning_curve`` message; ``ValueError`` if it is not one."""
     dims, _, flat = contract.decode_multiarray(data)
@@ -166,6 +155,6 @@ def decode_learning_curve(data: bytes) -> np.ndarray:
 
 
 def encode_learning_curve(curve: np.ndarray) -> bytes:
-    """CDR bytes of a ``learning_curve`` message of :func:`learning_curve`'s array."""
+    """CDR bytes of a ``learning_curve`` message of ``float64[n, 8]`` ``curve`` (one trial summary a row)."""
     lay = learning_curve_layout(curve.shape[0])
     return contract.encode_multiarray(curve, lay.dims, lay.data_offset)

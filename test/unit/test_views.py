@@ -15,7 +15,6 @@ from sutton_rl.results.value import (
     decode_learning_curve,
     encode_learning_curve,
     image_cost,
-    learning_curve,
     scaled_image,
     value_image,
 )
@@ -115,10 +114,10 @@ def test_value_image_is_the_cost_grid_with_row_0_at_the_top():
 
 def test_learning_curve_round_trips_through_rosbags():
     rows = [np.array([0, k, 10 + k, -10.0 - k, 1, 0, k, 0], float) for k in range(5)]
-    raw = encode_learning_curve(learning_curve(rows))
+    raw = encode_learning_curve(np.stack(rows))
     np.testing.assert_array_equal(decode_learning_curve(raw), np.stack(rows))
     msg = TS.deserialize_cdr(raw, contract.FLOAT64_MULTI_ARRAY)
     assert [(d.label, d.size, d.stride) for d in msg.layout.dim] == [("trial", 5, 40), ("field", 8, 8)]
-    assert decode_learning_curve(encode_learning_curve(learning_curve([]))).shape == (0, 8)
+    assert decode_learning_curve(encode_learning_curve(np.zeros((0, 8)))).shape == (0, 8)
     with pytest.raises(ValueError, match="learning_curve"):
         decode_learning_curve(contract.encode_multiarray(np.zeros(8)))
