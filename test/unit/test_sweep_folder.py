@@ -288,8 +288,9 @@ def test_every_shipped_sweep_passes_the_size_check_and_memory_and_disk_are_check
     bounds = {}
     for f in sorted(CONFIG.glob("sweep_*.yaml")):
         s = load_sweep(f)
-        bounds[f.name] = sweep_size(s, s.record).mcap_bytes
-        assert refusal(sweep_size(s, s.record), tmp_path / s.name, memory=memory, disk=disk) is None, f.name
+        size = sweep_size(s, s.record)
+        bounds[f.name] = size.mcap_bytes
+        assert refusal(size, tmp_path / s.name, memory=memory, disk=disk) is None, f.name
     largest = max(bounds, key=bounds.get)  # docs/SWEEPS.md names it and its bound
     assert (largest, round(bounds[largest] / 1e9)) == ("sweep_figure6_puddle_world.yaml", 24), bounds
     s = load_sweep(CONFIG / "sweep_small.yaml")
