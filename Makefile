@@ -3,7 +3,7 @@
 #
 #   make demo        set up .venv, then run `sutton-rl demo` (extra args: ARGS=...)
 #   make test        set up .venv, then ruff + pytest: in-process tests on 2 cores (TEST_JOBS=N workers), then
-#                    the DDS and cluster ones in one process (extra args: PYTEST_ARGS=...)
+#                    the DDS and cluster ones on 2 workers (DDS_JOBS=N, 0: in one process; extra args: PYTEST_ARGS=...)
 #   make test-fast   ruff + every test but the multi-process DDS and Ray cluster ones (test/dds, test/cluster)
 #                    and the slow ones below, on 2 cores (pytest-xdist, 3 workers; FAST_JOBS=N, 0: in one process)
 #                    slow (make test runs them; seconds of waiting or compiling each):
@@ -106,6 +106,9 @@ ARGS ?=
 # teardown or a kill in seconds: 2 workers, as the CI machine's cores.
 FAST_JOBS ?= 3
 TEST_JOBS ?= 2
+# The DDS and cluster pass mostly waits (discovery, process start-ups, timeouts): 2 workers, each
+# with a ROS domain of its own (test/conftest.py) and each test module on one of them.
+DDS_JOBS ?= 2
 # pytest and the hundreds of Python processes the tests start keep their bytecode (pytest's
 # rewritten test modules too) under the venv, also where PYTHONDONTWRITEBYTECODE is set:
 # without it each collection and each child compiles its sources again (seconds per run).
@@ -149,7 +152,7 @@ test: $(STAMP)
 	    elif [ $$s -ne 0 ]; then rc=$$s; fi; }; \
 	$(BIN)/ruff check . || rc=1; \
 	$(PYTEST) -q test -m "not dds and not cluster" -n $(TEST_JOBS) --dist loadgroup $(PYTEST_ARGS); passed $$?; \
-	$(PYTEST) -q test -m "dds or cluster" $(PYTEST_ARGS); passed $$?; \
+	$(PYTEST) -q test -m "dds or cluster" -n $(DDS_JOBS) --dist loadgroup $(PYTEST_ARGS); passed $$?; \
 	[ $$none -lt 2 ] || rc=5; \
 	exit $$rc
 

@@ -12,7 +12,8 @@
   ``ros`` (rclpy in-process, a private ``Context``), ``dds`` (several processes over
   DDS), ``install`` (pip/colcon layouts), ``cluster`` (Ray instances and clusters: seconds
   to start each). ``make test`` runs every test: ``-m "not dds and not cluster"`` on two
-  cores, then ``-m "dds or cluster"`` in one process; ``make test-fast`` runs
+  cores, then ``-m "dds or cluster"`` on two workers (``-n 2 --dist loadgroup``: they mostly
+  wait); ``make test-fast`` runs
   ``-m "not dds and not cluster and not slow"`` on two cores (pytest-xdist, ``-n 3 --dist loadgroup``:
   three workers, as its tests wait more than they compute).
 * ``@pytest.mark.slow`` (pyproject.toml): seconds of waiting or compiling that guard a behaviour

@@ -90,11 +90,14 @@ RUN_CONFIG_TOPIC = contract.RUN_CONFIG
 #: How often topics still waiting for a publisher (to learn their type) are looked up.
 DISCOVERY_PERIOD = 0.5
 FLUSH_MIN, FLUSH_MAX = 0.05, 3600.0
-#: Messages taken from one subscription per executor callback or poll (see RecorderNode._take).
-DRAIN_MAX = 256
+#: Messages taken from one subscription per executor callback or poll (see RecorderNode._take):
+#: six times what a poll finds at 6,400 steps/s, so a poll catches up at once after a stall.
+DRAIN_MAX = 4096
 #: Seconds between two polls of the raw subscriptions (wall-time stamps, see RecorderNode):
-#: at 6,400 steps/s about 130 messages a topic, far below the queue of RECORDER_STEP_DEPTH.
-POLL_PERIOD = 0.02
+#: at 6,400 steps/s about 640 messages a topic, far below the queue of RECORDER_STEP_DEPTH.
+#: Each executor wake-up costs about 1 ms here whatever it finds, and polls every 20 ms cost
+#: the pair 0.72 of its rate against 0.77 at 0.1 s (docs/BENCHMARKS.md).
+POLL_PERIOD = 0.1
 #: Seconds between two looks at the polled topics' publishers (an incompatible one is logged).
 PUBLISHER_CHECK_PERIOD = 1.0
 #: Longest the drain at shutdown goes on while messages keep coming (a pair still running).

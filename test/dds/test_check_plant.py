@@ -86,7 +86,10 @@ def checked(tmp_path_factory) -> dict[str, tuple[int, str, dict[str, str]]]:
                     env=env, cwd=ROOT) for name, (cmd, _) in cases.items()]
 
     def check(name: str, params: list[str]) -> tuple[int, str]:
-        cmd = [*CLI, "check-plant", "--ros-args", "-r", f"__ns:=/chk_{tag}_{name}", *params]
+        # Every plant here puts all its endpoints up, so a long wait ends as soon as they are:
+        # the ~25 plants start at once, and on 2 loaded cores one may take over 10 s (the default).
+        wait = [] if any(p.startswith("wait:=") for p in params) else ["-p", "wait:=60.0"]
+        cmd = [*CLI, "check-plant", "--ros-args", "-r", f"__ns:=/chk_{tag}_{name}", *params, *wait]
         # Generous: on a loaded machine discovery alone can take several seconds.
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=180)
         return proc.returncode, proc.stdout + proc.stderr
