@@ -107,7 +107,7 @@ ARGS ?=
 FAST_JOBS ?= 3
 TEST_JOBS ?= 2
 # The DDS and cluster pass mostly waits (discovery, process start-ups, timeouts): 2 workers, each
-# with a ROS domain of its own (test/conftest.py) and each test module on one of them.
+# with a ROS domain of its own (test/conftest.py).
 DDS_JOBS ?= 2
 # pytest and the hundreds of Python processes the tests start keep their bytecode (pytest's
 # rewritten test modules too) under the venv, also where PYTHONDONTWRITEBYTECODE is set:
@@ -143,7 +143,7 @@ lint: $(STAMP)
 # make test runs every test in two passes: the in-process ones (unit, ros, install, golden)
 # on both cores, TEST_JOBS workers (--dist loadgroup: the tests of a module that makes a
 # fixture for all of them run in one worker, test/conftest.py), then the multi-process DDS
-# and cluster ones in one process: they are timed on 2 cores, and they are most of its time.
+# and cluster ones, most of its time, on DDS_JOBS workers (the same grouping).
 # One pass that selects no test (exit 5: PYTEST_ARGS naming tests of the other) is no failure;
 # both is (5). An interrupted or misused pytest (exit 2, e.g. Ctrl-C) ends make test at once.
 test: $(STAMP)

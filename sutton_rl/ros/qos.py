@@ -30,12 +30,18 @@ def topic_profile(name: str) -> QoSProfile:
     return profile(contract.TOPICS[name].qos)
 
 
+#: A recorder's own queue for a latched topic (``weights``, the value images, ``learning_curve``:
+#: one message a snapshot or a trial, of which the publisher keeps only the latest): every one
+#: that arrives between two of the recorder's polls is recorded, not just the last.
+RECORDER_LATCHED_DEPTH = contract.TRIAL_DEPTH
+
+
 def recorder_profile(name: str) -> QoSProfile:
-    """What a recorder subscribes ``name`` with: the contract's profile, per-step topics queued deeper."""
+    """What a recorder subscribes ``name`` with: the contract's profile, per-step and latched topics queued deeper."""
     q = contract.TOPICS[name].qos
-    if name in contract.STEP_TOPICS:
-        q = contract.Qos(q.reliability, q.durability, max(q.depth, contract.RECORDER_STEP_DEPTH), q.history)
-    return profile(q)
+    depth = (contract.RECORDER_STEP_DEPTH if name in contract.STEP_TOPICS
+             else RECORDER_LATCHED_DEPTH if q.durability == "transient_local" else q.depth)
+    return profile(contract.Qos(q.reliability, q.durability, max(q.depth, depth), q.history))
 
 
 STEP_QOS = profile(contract.STEP_QOS)

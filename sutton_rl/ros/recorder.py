@@ -19,7 +19,8 @@ Recording` (docs/RECORDING.md).  It is a process of its own, off the learner's h
   ``TRIAL_DEPTH`` trials; others with their publishers' reliability and durability.  The
   channel's ``offered_qos_profiles`` are the publishers' profiles.
 * The chunk is closed after each ``trial_trajectory`` (the end of a trial) and at least
-  every ``flush_period`` seconds, so a killed recorder loses at most that.
+  every ``flush_period`` seconds, so a killed recorder loses at most that, and what reached it
+  in its last ``POLL_PERIOD`` before it was taken (a ``flush_period`` below that gains nothing).
 * ``run_config`` (``std_msgs/msg/String``, latched): a JSON object the learner publishes at
   each run start, with at least ``run``; it becomes a ``sutton_rl.run`` metadata record with
   the keys of docs/RECORDING.md (:func:`sutton_rl.mcap.metadata.run_metadata_from_config`),
@@ -90,14 +91,18 @@ RUN_CONFIG_TOPIC = contract.RUN_CONFIG
 #: How often topics still waiting for a publisher (to learn their type) are looked up.
 DISCOVERY_PERIOD = 0.5
 FLUSH_MIN, FLUSH_MAX = 0.05, 3600.0
-#: Messages taken from one subscription per executor callback or poll (see RecorderNode._take):
-#: six times what a poll finds at 6,400 steps/s, so a poll catches up at once after a stall.
-DRAIN_MAX = 4096
+#: Messages taken from one subscription per executor callback (simulated time) or per pass of
+#: the drain at shutdown (see RecorderNode._take).
+DRAIN_MAX = 256
 #: Seconds between two polls of the raw subscriptions (wall-time stamps, see RecorderNode):
-#: at 6,400 steps/s about 640 messages a topic, far below the queue of RECORDER_STEP_DEPTH.
-#: Each executor wake-up costs about 1 ms here whatever it finds, and polls every 20 ms cost
-#: the pair 0.72 of its rate against 0.77 at 0.1 s (docs/BENCHMARKS.md).
+#: at 6,400 steps/s about 640 messages a per-step topic, far below its queue of
+#: RECORDER_STEP_DEPTH (a latched topic's is qos.RECORDER_LATCHED_DEPTH).  An executor
+#: wake-up cost about 1 ms here whatever it found: an idle recorder polling every 20 ms used
+#: 0.05 of a core, at 0.1 s 0.01 (docs/BENCHMARKS.md).
 POLL_PERIOD = 0.1
+#: Messages taken from one subscription per poll: six polls' worth at 6,400 steps/s, so a
+#: backlog after a stall is gone within a few polls.
+POLL_MAX = 4096
 #: Seconds between two looks at the polled topics' publishers (an incompatible one is logged).
 PUBLISHER_CHECK_PERIOD = 1.0
 #: Longest the drain at shutdown goes on while messages keep coming (a pair still running).
@@ -389,7 +394,7 @@ class RecorderNode(Node):
             self._take(tap, DRAIN_MAX - 1)
 
     def _poll(self) -> None:
-        """The poll timer (wall time): take what is queued on every raw subscription, up to DRAIN_MAX each.
+        """The poll timer (wall time): take what is queued on every raw subscription, up to POLL_MAX each.
 
         A trial's summary and trajectory are taken one of each in turn, in the order the learner
         publishes them, so that the trajectory (which closes the chunk) closes it on its own
@@ -399,8 +404,8 @@ class RecorderNode(Node):
         trial.sort(key=lambda t: t.kind != _SUMMARY)
         for tap in self._taps.values():
             if tap not in trial:
-                self._take(tap, DRAIN_MAX)
-        for _ in range(DRAIN_MAX):
+                self._take(tap, POLL_MAX)
+        for _ in range(POLL_MAX):
             if not sum(self._take(tap, 1) for tap in trial):
                 break
 

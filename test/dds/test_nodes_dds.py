@@ -215,7 +215,12 @@ def test_contract_plant_written_from_the_table_alone(procs, observer):
 def test_learner_exits_cleanly_on_sigint_and_keeps_its_weights(procs, tmp_path):
     weights = tmp_path / "w.npz"
     proc = procs.start("learner", _learner(1, 100, "-p", f"weights_out:={weights}"))
-    time.sleep(3.0)  # no plant: it waits for one
+    # No plant: it waits for one. Its run's first line comes once its signal handlers are in (a
+    # fixed sleep raced a slow start on a loaded machine: SIGINT before them is a KeyboardInterrupt).
+    deadline = time.monotonic() + 60
+    while "run 0: " not in procs.log("learner"):
+        assert time.monotonic() < deadline and proc.proc.poll() is None, procs.log("learner")
+        time.sleep(0.1)
     proc.send(signal.SIGINT)
     assert proc.wait(timeout=10) == 0, procs.log("learner")
     assert weights.exists()

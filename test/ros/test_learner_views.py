@@ -152,7 +152,8 @@ def test_the_recording_holds_the_views_and_both_decoders_read_them(pair):
     images = [(m, d) for t, _, _, m, d in msgs if t == "/value_image"]
     scaled = [(m, d) for t, _, _, m, d in msgs if t == "/value_image_scaled"]
     curves = [(m, d) for t, _, _, m, d in msgs if t == "/learning_curve"]
-    assert len(images) == len(scaled) == TRIALS // EVERY and 1 <= len(curves) <= TRIALS
+    # Every one, latched topics too (the recorder queues them deeper than the publisher's 1).
+    assert len(images) == len(scaled) == TRIALS // EVERY and len(curves) == len(got["curve"]) == TRIALS
     for (m, d), (_, f) in zip(scaled, images):
         assert (d.height, d.width, d.encoding, d.step, d.header.frame_id) == (50, 50, "16UC1", 100, "value")
         px = np.frombuffer(bytes(d.data), dtype="<u2").reshape(50, 50)

@@ -430,6 +430,54 @@ def test_raw_subscriptions_are_polled_unless_stamped_by_sim_time(tmp_path, sim_t
 
 
 @pytest.mark.requires_ros
+def test_every_latched_message_between_two_polls_is_recorded(tmp_path):
+    """``learning_curve`` and ``weights`` keep only their latest message on the publisher's side; a
+    burst of them faster than the recorder polls (short trials) is recorded whole, not only its last."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import Float64MultiArray
+
+    from sutton_rl.ros.qos import RECORDER_LATCHED_DEPTH, recorder_profile, topic_profile
+    from sutton_rl.ros.recorder import RecorderNode
+
+    n = 12
+    assert n < RECORDER_LATCHED_DEPTH
+    assert {t: recorder_profile(t).depth for t in contract.VIEW_TOPICS + (contract.WEIGHTS,)} == dict.fromkeys(
+        contract.VIEW_TOPICS + (contract.WEIGHTS,), RECORDER_LATCHED_DEPTH)
+    assert recorder_profile(contract.TRIAL_SUMMARY).depth == contract.TRIAL_DEPTH  # unchanged
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        rec = RecorderNode(context=ctx, namespace="/burst", parameter_overrides=[
+            Parameter("directory", value=str(tmp_path)), Parameter("topics", value=["learning_curve", "weights"])])
+        pub_node = rclpy.create_node("learner_stub", namespace="/burst", context=ctx)
+        pubs = [pub_node.create_publisher(Float64MultiArray, t, topic_profile(t)) for t in ("learning_curve", "weights")]
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(rec)
+        deadline = time.monotonic() + 10
+        while any(p.get_subscription_count() < 1 for p in pubs):
+            ex.spin_once(timeout_sec=0.05)
+            assert time.monotonic() < deadline, "the recorder did not subscribe"
+        for k in range(n):  # all between two polls: nothing spins here
+            for p in pubs:
+                p.publish(Float64MultiArray(data=[0.0, float(k)]))
+        deadline = time.monotonic() + 10
+        while rec.recording.messages_written < 2 * n and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        path = rec.recording.paths[0]
+        rec.close()
+        ex.shutdown()
+        pub_node.destroy_node()
+        rec.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    _, _, _, msgs = _read_all(path)
+    for topic in ("/burst/learning_curve", "/burst/weights"):
+        assert [list(d.data)[1] for t, _, _, _, d in msgs if t == topic] == [float(k) for k in range(n)], topic
+
+
+@pytest.mark.requires_ros
 def test_a_publisher_the_polled_recorder_cannot_hear_is_named_once(tmp_path, capfd):
     """A best-effort ``state`` publisher (the recorder reads it reliable) and a ``reward`` of another type:
     each named in one warning, once, as rclpy's QoS event callbacks would (those are not waited on)."""
