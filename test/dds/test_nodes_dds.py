@@ -219,7 +219,7 @@ def test_learner_exits_cleanly_on_sigint_and_keeps_its_weights(procs, tmp_path):
     # fixed sleep raced a slow start on a loaded machine: SIGINT before them is a KeyboardInterrupt).
     deadline = time.monotonic() + 60
     while "run 0: " not in procs.log("learner"):
-        assert time.monotonic() < deadline and proc.proc.poll() is None, procs.log("learner")
+        assert time.monotonic() < deadline and proc.poll() is None, procs.log("learner")
         time.sleep(0.1)
     proc.send(signal.SIGINT)
     assert proc.wait(timeout=10) == 0, procs.log("learner")
