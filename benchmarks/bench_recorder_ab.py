@@ -3,7 +3,9 @@
 A mountain-car pair (plant and learner processes, lock-step, ``max_steps`` 300) learns on a
 ROS domain of its own for the whole run; windows of ``--window`` s alternate (the order
 reversed every round) between no recorder, this tree's ``sutton-rl record`` of every contract
-topic, one of a topic nobody publishes (what a third DDS process costs alone) and, with
+topic, one of a topic nobody publishes (what a third DDS process costs alone), a listener that
+takes every per-step message as the recorder does and records none (what their delivery to a
+third process and rclpy's take cost: the floor of any recorder process) and, with
 ``--other TREE``, another tree's recorder of every contract topic (e.g. ``git archive fac9f84``
 unpacked somewhere). Each recorder is started ``--settle`` s before its window. The pair's
 rate is the steps of the trial summaries that arrive in a window over its length; each
@@ -33,7 +35,37 @@ from sutton_rl import contract  # noqa: E402
 from sutton_rl.processes import start, stop_all  # noqa: E402
 from sutton_rl.ros import domain  # noqa: E402
 
+LISTENER = "takes the per-step topics, records none"
 EVERY = "[" + ", ".join(contract.STEP_TOPICS + contract.TRIAL_TOPICS + contract.VIEW_TOPICS) + "]"
+
+
+def _listener() -> None:
+    """The listener role: the recorder's raw, polled subscriptions of the per-step topics, taken and dropped."""
+    import rclpy
+    from rclpy.clock import Clock, ClockType
+    from rclpy.executors import SingleThreadedExecutor
+
+    from sutton_rl.ros import qos
+    from sutton_rl.ros.main import spin_until_stopped
+    from sutton_rl.ros.recorder import POLL_PERIOD, _message_class, _Polled
+
+    rclpy.init()
+    node = rclpy.create_node("bench_listener")
+    polled = _Polled()
+    subs = [node.create_subscription(_message_class(contract.TOPICS[t].type), t, lambda *_: None,
+                                     qos.recorder_profile(t), raw=True, callback_group=polled)
+            for t in contract.STEP_TOPICS]
+
+    def poll() -> None:
+        for sub in subs:
+            with sub.handle:
+                while sub.handle.take_message(sub.msg_type, True) is not None:
+                    pass
+
+    node.create_timer(POLL_PERIOD, poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spin_until_stopped(node, executor)
 
 
 def main() -> int:
@@ -42,9 +74,14 @@ def main() -> int:
     ap.add_argument("--window", type=float, default=6.0)
     ap.add_argument("--settle", type=float, default=4.0, help="seconds between a recorder's start and its window")
     ap.add_argument("--other", type=Path, help="another tree whose recorder to measure too")
+    ap.add_argument("--role", choices=["listener"], help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.role == "listener":
+        _listener()
+        return 0
     variants: dict[str, tuple[Path, str] | None] = {
-        "no recorder": None, "every topic": (ROOT, EVERY), "a topic nobody publishes": (ROOT, "[nothing_here]")}
+        "no recorder": None, "every topic": (ROOT, EVERY), "a topic nobody publishes": (ROOT, "[nothing_here]"),
+        LISTENER: (ROOT, "")}
     if args.other is not None:
         variants[f"every topic, {args.other}"] = (args.other.resolve(), EVERY)
     out = Path(tempfile.mkdtemp(prefix="bench_recorder_ab_"))
@@ -67,9 +104,9 @@ def main() -> int:
                     rec = None
                     if spec is not None:
                         tree, topics = spec
-                        rec = start(CLI + ["record", "--ros-args", "-p", f"directory:={out}/rec_{r}_{k}",
-                                           "-p", f"topics:={topics}"], out / f"rec_{r}_{k}.log",
-                                    env={**penv, "PYTHONPATH": str(tree)}, cwd=tree)
+                        cmd = ([sys.executable, __file__, "--role", "listener"] if name == LISTENER else CLI + [
+                            "record", "--ros-args", "-p", f"directory:={out}/rec_{r}_{k}", "-p", f"topics:={topics}"])
+                        rec = start(cmd, out / f"rec_{r}_{k}.log", env={**penv, "PYTHONPATH": str(tree)}, cwd=tree)
                         time.sleep(args.settle)
                     c0, s0, t0 = (cpu_s(rec.pid) if rec else 0.0), steps.count(), time.monotonic()
                     time.sleep(args.window)
