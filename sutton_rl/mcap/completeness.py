@@ -31,12 +31,15 @@ import struct
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numpy as np
+
 from sutton_rl import contract
 
 #: Steps above this are not keyed (a malformed message must not allocate gigabytes).
 MAX_STEP = 10_000_000
 
 _CDR_HEAD = b"\x00\x01\x00\x00\x00\x00\x00\x00"  # plain CDR, little endian, no layout dims
+_CDR_ROW = np.frombuffer(_CDR_HEAD, dtype=np.uint8)
 # From byte 12: the element count, 4 bytes of padding, then the first two elements.
 _HEAD = {"f8": struct.Struct("<I4xdd"), "i8": struct.Struct("<I4xqq")}
 _KIND = {contract.STATE: "f8", contract.REWARD: "f8", contract.ACTION: "i8"}
@@ -193,6 +196,51 @@ class StepLedger:
             self.unkeyed += 1
             return
         self.saw_key(topic, *key)
+
+    def saw_steps(self, topic: str, datas: list[bytes]) -> None:
+        """:meth:`saw_step` for each of ``datas`` (messages of ``topic`` in the order recorded): the same counts.
+
+        The recorder's batches: messages of the contract's layout whose keys never go back
+        are counted as arrays; any other batch message by message.
+        """
+        n = len(datas)
+        size = len(datas[0]) if n else 0
+        if n < 2 or size < 36 or any(len(d) != size for d in datas):
+            for raw in datas:
+                self.saw_step(topic, raw)
+            return
+        rows = np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(n, size)
+        kind = _KIND[topic]
+        trial = rows[:, 20:28].copy().view("<" + kind).ravel()  # the layout of _HEAD
+        step = rows[:, 28:36].copy().view("<" + kind).ravel()
+        count = rows[:, 12:16].copy().view("<u4").ravel()
+        last_trial, last_step = self._last[topic]
+        ok = ((rows[:, :8] == _CDR_ROW).all() and (count >= 2).all() and (trial >= 0).all() and (trial <= 2**53).all()
+              and (step >= 0).all() and (step <= MAX_STEP).all())
+        if ok and kind == "f8":
+            ok = bool((trial == np.floor(trial)).all() and (step == np.floor(step)).all())
+        if ok:
+            trial, step = trial.astype(np.int64), step.astype(np.int64)
+            prev_t = np.concatenate(([last_trial], trial[:-1]))
+            prev_s = np.concatenate(([last_step], step[:-1]))
+            ok = not ((trial < prev_t) | ((trial == prev_t) & (step < prev_s))).any()  # no key goes back
+        if not ok:
+            for raw in datas:
+                self.saw_step(topic, raw)
+            return
+        self._last[topic] = (int(trial[-1]), int(step[-1]))
+        seen, epoch = self._seen[topic], self._epoch[topic]
+        for t in np.unique(trial).tolist():
+            steps = step[trial == t]
+            top = int(steps.max())
+            bits = seen.get((epoch, t))
+            if bits is None:
+                bits = seen[(epoch, t)] = bytearray(max(64, top + 1))
+            elif top >= len(bits):
+                bits.extend(bytes(max(top + 1 - len(bits), len(bits))))
+            view = np.frombuffer(bits, dtype=np.uint8)
+            view[steps] = 1
+            del view  # the bytearray must not stay exported: a later step extends it
 
     def saw_key(self, topic: str, trial: int, step: int) -> None:
         """A per-step message of ``topic`` with ``(trial, step)`` was recorded."""

@@ -62,12 +62,7 @@ from sutton_rl.mcap.recording_config import BUDGET_POLICY_NAMES, DEFAULT_MIN_FRE
 from sutton_rl.mcap.recording_config import MIN_BUDGET_BYTES as MIN_BUDGET_BYTES  # re-exported
 from sutton_rl.mcap.recording_config import MIN_PART_BYTES as MIN_PART_BYTES  # re-exported
 from sutton_rl.mcap.reserve import SpaceReserve
-from sutton_rl.mcap.writer import (
-    MESSAGE_RECORD_BYTES,
-    McapWriter,
-    compressed_bound,
-    metadata_record_bytes,
-)
+from sutton_rl.mcap.writer import MESSAGE_RECORD_BYTES, McapWriter, compressed_bound, metadata_record_bytes
 
 
 class RecordingError(RuntimeError):
@@ -547,9 +542,26 @@ class Recording:
 
     def write_raw_to(self, channel: _ChannelSpec, cdr_bytes: bytes, log_time: int, publish_time: int,
                      end_chunk: bool = False, trial: tuple[int, int] | None = None) -> bool:
-        """:meth:`write_raw` to a channel of :meth:`raw_channel`: the recorder's per-message path
-        (bytes and integer times as they come from rclpy: not converted again)."""
+        """:meth:`write_raw` to a channel of :meth:`raw_channel`, bytes and integer times as rclpy gives them."""
         return self._write(((channel, cdr_bytes, log_time, publish_time),), end_chunk, trial)
+
+    def write_raw_batch(self, channel: _ChannelSpec, datas: list[bytes], log_times: list[int],
+                        publish_times: list[int]) -> bool:
+        """:meth:`write_raw_to` of many messages of one channel: all written or none; only without a budget."""
+        if self._limit is not None or self._closed or self._stopped:  # a budget's edge falls between two
+            self.messages_dropped += len(datas)
+            return False
+        try:
+            w, cid = self._writer, self._channel_ids.get(channel.topic) or self._channel(channel)
+            assert w is not None
+            w.add_messages(cid, log_times, datas, publish_times)
+            self.messages_written += len(datas)
+            if w.pending_bytes >= CHUNK_BYTES:
+                self._commit()
+        except OSError as exc:
+            self._fail(exc)
+            return False
+        return True
 
     def write_run_metadata(self, run: int, mapping: Mapping[str, str]) -> bool:
         """Write a ``sutton_rl.run`` metadata record: ``mapping`` plus ``run``.

@@ -26,6 +26,11 @@ _OP_METADATA, _OP_METADATA_INDEX, _OP_SUMMARY_OFFSET, _OP_DATA_END = 0x0C, 0x0D,
 
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<BQHIQQ")  # record prefix + channel, sequence, log_time, publish_time
+#: _MSG as a numpy record (31 bytes, packed), for :meth:`McapWriter.add_messages`.
+_MSG_DTYPE = np.dtype([("op", "u1"), ("len", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+                       ("log_time", "<u8"), ("publish_time", "<u8")])
+#: Fewer messages than this are added one by one (the array's set-up costs more).
+_BATCH_MIN = 8
 _Q = struct.Struct("<Q")
 _QQ = struct.Struct("<QQ")
 _HQ = struct.Struct("<HQ")
@@ -219,6 +224,46 @@ class McapWriter:
             self.t_min = log_time
         if log_time > self.t_max:
             self.t_max = log_time
+
+    def add_messages(self, channel_id: int, log_times: list[int], datas: list[bytes],
+                     publish_times: list[int]) -> None:
+        """:meth:`add_message` for many messages of one channel (sequence 0), in order: the same bytes.
+
+        The recorder's batches of one per-step topic, whose messages have one length: their
+        records are built as one array (a loop of :meth:`add_message` otherwise).
+        """
+        n = len(datas)
+        size = len(datas[0]) if n else 0
+        if n < _BATCH_MIN or any(len(d) != size for d in datas):
+            for log_time, data, publish_time in zip(log_times, datas, publish_times):
+                self.add_message(channel_id, log_time, data, publish_time)
+            return
+        chunk = self._chunk
+        step = _MSG.size + size
+        recs = np.empty(n, dtype=np.dtype([("head", _MSG_DTYPE), ("data", "V", size)]) if size else _MSG_DTYPE)
+        head = recs["head"] if size else recs
+        head["op"], head["len"], head["channel"], head["sequence"] = _OP_MESSAGE, 22 + size, channel_id, 0
+        head["log_time"], head["publish_time"] = log_times, publish_times
+        if size:
+            recs["data"] = np.frombuffer(b"".join(datas), dtype=f"V{size}")
+        offsets = np.arange(len(chunk), len(chunk) + n * step, step, dtype=np.int64)
+        chunk += recs.tobytes()
+        lo, hi = min(log_times), max(log_times)
+        index = self._index
+        if not index:  # the chunk's first messages
+            self._c_min, self._c_max = lo, hi
+        else:
+            self._c_min, self._c_max = min(self._c_min, lo), max(self._c_max, hi)
+        idx = index.get(channel_id)
+        if idx is None:
+            idx = index[channel_id] = []
+        idx += np.column_stack((np.asarray(log_times, dtype=np.int64), offsets)).ravel().tolist()
+        self._counts[channel_id] += n
+        self.message_count += n
+        if self.t_min is None or lo < self.t_min:
+            self.t_min = lo
+        if hi > self.t_max:
+            self.t_max = hi
 
     def channel_count(self, channel_id: int) -> int:
         """Messages written on a channel."""

@@ -267,6 +267,10 @@ class RecorderNode(Node):
         self.ledger = TrialLedger()
         #: Per-step messages recorded per trial, against what each trial summary implies.
         self.steps = StepLedger()
+        # Per-step topics are taken a poll's worth at a time and written and counted together
+        # (the per-message Python is most of what recording costs); message by message under
+        # a budget (whose edge falls between two messages) or by simulated time (stamped one by one).
+        self._batched = not self._sim_time and self.config.recording.file_limit is None
         self._run_meta: dict[int, dict[str, str]] = {}  # the latest sutton_rl.run record of each run
         #: Per run, since its latest run_config: the trials whose summary, and whose trajectory,
         #: were recorded (a re-run under the same index starts them again).
@@ -411,6 +415,8 @@ class RecorderNode(Node):
 
     def _take(self, tap: _Tap, limit: int) -> int:
         """Take and record up to ``limit`` messages queued on ``tap``'s subscription; returns how many."""
+        if tap.kind == _STEP and self._batched and tap.channel is not None:
+            return self._take_steps(tap, limit)
         n = 0
         take, cls = tap.take, tap.sub.msg_type
         with tap.sub.handle:
@@ -422,6 +428,26 @@ class RecorderNode(Node):
                 if not self._record(tap, *taken):
                     break
         return n
+
+    def _take_steps(self, tap: _Tap, limit: int) -> int:
+        """:meth:`_take` of a per-step topic: up to ``limit`` messages taken, then written and counted together."""
+        datas: list[bytes] = []
+        recvs: list[int] = []
+        srcs: list[int] = []
+        take, cls = tap.take, tap.sub.msg_type
+        with tap.sub.handle:
+            while len(datas) < limit:
+                taken = take(cls, True)
+                if taken is None:
+                    break
+                data, info = taken
+                recv = info.get("received_timestamp") or time.time_ns()
+                datas.append(data)
+                recvs.append(recv)
+                srcs.append(info.get("source_timestamp") or recv)
+        if datas and self.recording.write_raw_batch(tap.channel, datas, recvs, srcs):
+            self.steps.saw_steps(tap.step_topic, datas)  # type: ignore[arg-type]
+        return len(datas)
 
     def _record(self, tap: _Tap, data: bytes, info: dict[str, int]) -> bool:
         """Record one raw message of ``tap``; False if its type cannot be recorded (logged)."""

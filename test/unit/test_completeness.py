@@ -146,3 +146,51 @@ def test_a_summary_with_an_impossible_number_is_not_counted_and_raises_nothing(b
             assert ledger.runs == [], (field, bad)
         for run in ledger.runs:
             ledger.run(run).describe()
+
+
+def _counted(ledger: StepLedger) -> tuple:
+    """Everything a ledger tells: per run and trial, recorded and implied per topic, and the unkeyed."""
+    return tuple(ledger.run(r) for r in ledger.runs), ledger.unkeyed
+
+
+@pytest.mark.parametrize("case", ["in_order", "a_key_goes_back", "a_malformed_message", "nan", "negative_step",
+                                  "mixed_lengths", "one_message", "a_repeat"])
+def test_a_batch_counts_exactly_what_its_messages_one_by_one_count(case):
+    """StepLedger.saw_steps (the recorder's batches of a poll) against saw_step for each message."""
+    rng = np.random.default_rng(7)
+    stream: list[tuple[str, bytes]] = []
+    for k in range(4):  # four trials; a reseeded plant replays trial 0 in the middle for a_key_goes_back
+        kk = 0 if case == "a_key_goes_back" and k == 2 else k
+        for t in range(int(rng.integers(3, 90)) + 1):
+            stream.append(("state", _state(kk, t)))
+            if t:
+                stream.append(("reward", _reward(kk, t)))
+            stream.append(("action", _action(kk, t)))
+    bad = {"a_malformed_message": b"\x00\x01\x00\x00" + bytes(60),
+           "nan": contract.encode_multiarray(np.array([1.0, np.nan, 0, 1, 0.5, 0.0])),
+           "negative_step": contract.encode_multiarray(np.array([1.0, -3.0, 0, 1, 0.5, 0.0])),
+           "mixed_lengths": contract.encode_multiarray(np.array([1.0, 2.0, 0, 1, 0.5, 0.0, 7.0])),
+           "a_repeat": _state(1, 2)}.get(case)
+    if bad is not None:
+        stream.insert(len(stream) // 2, ("state", bad))
+    one, batched = StepLedger(), StepLedger()
+    for topic, raw in stream:
+        one.saw_step(topic, raw)
+    size = 1 if case == "one_message" else 37  # batches that straddle trials
+    for topic in contract.STEP_TOPICS:
+        mine = [raw for t, raw in stream if t == topic]
+        for i in range(0, len(mine), size):
+            batched.saw_steps(topic, mine[i:i + size])
+    # The per-topic order is what counts (the ledger keeps each topic apart), so the interleaving differs.
+    for ledger in (one, batched):
+        for k in range(4):
+            ledger.saw_summary(records.summary_array(0, k, 90, -90.0, 1, 0, k, 0))
+    assert _counted(batched) == _counted(one)
+    ones = [{t: {k: bytes(b).rstrip(b"\0") for k, b in by.items()} for t, by in led._seen.items()}  # noqa: SLF001
+            for led in (one, batched)]
+    assert ones[1] == ones[0] and ones[0]["state"]
+    assert batched._last == one._last and batched._epoch == one._epoch  # noqa: SLF001 - the state carried over
+    if case == "a_key_goes_back":
+        assert one._epoch["state"] == 1  # noqa: SLF001 - the case does what it says
+    if case in ("a_malformed_message", "nan", "negative_step"):
+        assert one.unkeyed == 1

@@ -603,3 +603,56 @@ def test_hostile_trial_messages_are_skipped_with_a_note_not_a_crash(tmp_path):
     assert sorted(log.trials) == [("", 0)] and log.trials[("", 0)].trial.tolist() == [0]
     assert any("summary message whose run, trial, steps or end is not a valid number" in n for n in log.notes), log.notes
     assert any("[run, trial] header" in n and "is not two whole numbers" in n for n in log.notes), log.notes
+
+
+@pytest.mark.parametrize("sizes", [[52] * 40, [52] * 7, [52] * 20 + [60] + [52] * 20, [0] * 12])
+def test_add_messages_writes_the_bytes_add_message_writes(sizes):
+    """The recorder's batch of one per-step topic: the same records, index and statistics, byte for byte."""
+    import io
+
+    from sutton_rl.mcap.writer import McapWriter
+
+    rng = np.random.default_rng(3)
+    datas = [rng.integers(0, 256, n, dtype=np.uint8).tobytes() for n in sizes]
+    log_times = [int(t) for t in 10**18 + rng.integers(0, 10**9, len(sizes))]  # not in order
+    publish_times = [t - 1000 for t in log_times]
+    out = []
+    for batched in (False, True):
+        fh = io.BytesIO()
+        w = McapWriter(fh, "ros2", "test", "zstd")
+        w.register_schema(1, "std_msgs/msg/Float64MultiArray", "ros2msg", b"float64[] data")
+        w.register_channel(1, "/state", "cdr", 1, {})
+        w.add_message(1, 5 * 10**17, b"first", 5 * 10**17)  # a chunk that already holds a message
+        if batched:
+            w.add_messages(1, log_times, datas, publish_times)
+        else:
+            for lt, d, pt in zip(log_times, datas, publish_times):
+                w.add_message(1, lt, d, pt)
+        w.end_chunk()
+        w.finish()
+        out.append(fh.getvalue())
+    assert out[1] == out[0]
+
+
+def test_write_raw_batch_records_what_write_raw_to_records_and_refuses_under_a_budget(tmp_path):
+    msgs = [contract.encode_multiarray(np.array([0.0, float(t), -1.0])) for t in range(50)]
+    times = [10**18 + 1000 * t for t in range(50)]
+    read = []
+    for batched in (False, True):
+        rec = Recording(tmp_path / str(batched), "b", {})
+        ch = rec.raw_channel("reward", FLOAT64_MULTI_ARRAY)
+        if batched:
+            assert rec.write_raw_batch(ch, msgs, times, times)
+        else:
+            assert all(rec.write_raw_to(ch, m, t, t) for m, t in zip(msgs, times))
+        assert rec.messages_written == 50
+        rec.close()
+        (path,) = (tmp_path / str(batched)).glob("*.mcap")
+        with open(path, "rb") as fh:
+            read.append([(c.topic, m.log_time, m.publish_time, m.data)
+                         for _, c, m in NonSeekingReader(fh).iter_messages()])
+    assert read[1] == read[0] and len(read[0]) == 50
+    budget = Recording(tmp_path / "budget", "b", {}, budget_bytes=10**8)
+    assert not budget.write_raw_batch(budget.raw_channel("reward", FLOAT64_MULTI_ARRAY), msgs, times, times)
+    assert budget.messages_dropped == 50 and budget.messages_written == 0
+    budget.close()
