@@ -9,7 +9,7 @@ files as bags and the analysis reads every trial with its configuration.  The re
 written by :class:`sutton_rl.mcap.writer.McapWriter`; what they say about the recording is
 built by :mod:`sutton_rl.mcap.metadata`.
 
-Two properties matter more than speed:
+Three properties matter more than speed:
 
 * **durability** — the chunk in progress is closed at the end of every trial, so a
   process killed mid-run leaves every completed trial readable by a streaming MCAP reader;
@@ -23,9 +23,8 @@ Two properties matter more than speed:
   line naming the trials not written (:attr:`Recording.lost_trials`).
 
 The trial arrays come from :mod:`sutton_rl.core.records`, the same builder the learner node
-uses, and are serialised by the contract's CDR codec
-(:func:`sutton_rl.contract.encode_multiarray`, byte-identical to rosbags' ``serialize_cdr``
-and to rclpy's serialiser: tested).
+uses, and are serialised by the contract's CDR codec (:func:`sutton_rl.contract.encode_multiarray`,
+byte-identical to rosbags' ``serialize_cdr`` and to rclpy's serialiser: tested).
 """
 
 from __future__ import annotations
@@ -548,16 +547,17 @@ class Recording:
     def write_raw_batch(self, channel: _ChannelSpec, datas: list[bytes], log_times: list[int],
                         publish_times: list[int]) -> bool:
         """:meth:`write_raw_to` of many messages of one channel: all written or none; only without a budget."""
-        if self._limit is not None or self._closed or self._stopped:  # a budget's edge falls between two
+        if self._limit is not None:  # a budget's edge falls between two messages: write_raw_to then
+            raise ValueError("write_raw_batch: this recording has a budget; write message by message")
+        if self._closed or self._stopped:
             self.messages_dropped += len(datas)
             return False
         try:
             w, cid = self._writer, self._channel_ids.get(channel.topic) or self._channel(channel)
-            assert w is not None
             w.add_messages(cid, log_times, datas, publish_times)
-            self.messages_written += len(datas)
             if w.pending_bytes >= CHUNK_BYTES:
                 self._commit()
+            self.messages_written += len(datas)
         except OSError as exc:
             self._fail(exc)
             return False

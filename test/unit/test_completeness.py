@@ -153,9 +153,18 @@ def _counted(ledger: StepLedger) -> tuple:
     return tuple(ledger.run(r) for r in ledger.runs), ledger.unkeyed
 
 
+def _same_length(values: list[float], count: int | None = None) -> bytes:
+    """A ``state`` of the contract's length with these first values (and this element count)."""
+    raw = bytearray(contract.encode_multiarray(np.array(values + [0.0] * (6 - len(values)))))
+    if count is not None:
+        raw[12:16] = count.to_bytes(4, "little")
+    return bytes(raw)
+
+
 @pytest.mark.parametrize("case", ["in_order", "a_key_goes_back", "a_malformed_message", "nan", "negative_step",
-                                  "mixed_lengths", "one_message", "a_repeat"])
-def test_a_batch_counts_exactly_what_its_messages_one_by_one_count(case):
+                                  "mixed_lengths", "one_message", "a_repeat", "count_1", "half_step", "inf",
+                                  "huge_step", "bad_head"])
+def test_a_batch_counts_exactly_what_its_messages_one_by_one_count(case, monkeypatch):
     """StepLedger.saw_steps (the recorder's batches of a poll) against saw_step for each message."""
     rng = np.random.default_rng(7)
     stream: list[tuple[str, bytes]] = []
@@ -170,13 +179,18 @@ def test_a_batch_counts_exactly_what_its_messages_one_by_one_count(case):
            "nan": contract.encode_multiarray(np.array([1.0, np.nan, 0, 1, 0.5, 0.0])),
            "negative_step": contract.encode_multiarray(np.array([1.0, -3.0, 0, 1, 0.5, 0.0])),
            "mixed_lengths": contract.encode_multiarray(np.array([1.0, 2.0, 0, 1, 0.5, 0.0, 7.0])),
-           "a_repeat": _state(1, 2)}.get(case)
+           "a_repeat": _state(1, 2), "count_1": _same_length([1.0, 2.0], count=1),
+           "half_step": _same_length([1.0, 2.5]), "inf": _same_length([np.inf, 2.0]),
+           "huge_step": _same_length([1.0, 2e7]),
+           "bad_head": b"\x01" + _state(1, 2)[1:]}.get(case)
     if bad is not None:
         stream.insert(len(stream) // 2, ("state", bad))
     one, batched = StepLedger(), StepLedger()
     for topic, raw in stream:
         one.saw_step(topic, raw)
     size = 1 if case == "one_message" else 37  # batches that straddle trials
+    if case == "in_order":  # the arrays count, not the loop
+        monkeypatch.setattr(batched, "saw_step", lambda *a: pytest.fail("saw_step called"))
     for topic in contract.STEP_TOPICS:
         mine = [raw for t, raw in stream if t == topic]
         for i in range(0, len(mine), size):
@@ -192,5 +206,5 @@ def test_a_batch_counts_exactly_what_its_messages_one_by_one_count(case):
     assert batched._last == one._last and batched._epoch == one._epoch  # noqa: SLF001 - the state carried over
     if case == "a_key_goes_back":
         assert one._epoch["state"] == 1  # noqa: SLF001 - the case does what it says
-    if case in ("a_malformed_message", "nan", "negative_step"):
+    if case in ("a_malformed_message", "nan", "negative_step", "count_1", "half_step", "inf", "huge_step"):
         assert one.unkeyed == 1

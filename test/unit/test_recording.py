@@ -605,12 +605,13 @@ def test_hostile_trial_messages_are_skipped_with_a_note_not_a_crash(tmp_path):
     assert any("[run, trial] header" in n and "is not two whole numbers" in n for n in log.notes), log.notes
 
 
+@pytest.mark.parametrize("first", [True, False])
 @pytest.mark.parametrize("sizes", [[52] * 40, [52] * 7, [52] * 20 + [60] + [52] * 20, [0] * 12])
-def test_add_messages_writes_the_bytes_add_message_writes(sizes):
+def test_add_messages_writes_the_bytes_add_message_writes(sizes, first, monkeypatch):
     """The recorder's batch of one per-step topic: the same records, index and statistics, byte for byte."""
     import io
 
-    from sutton_rl.mcap.writer import McapWriter
+    from sutton_rl.mcap.writer import _BATCH_MIN, McapWriter
 
     rng = np.random.default_rng(3)
     datas = [rng.integers(0, 256, n, dtype=np.uint8).tobytes() for n in sizes]
@@ -622,8 +623,11 @@ def test_add_messages_writes_the_bytes_add_message_writes(sizes):
         w = McapWriter(fh, "ros2", "test", "zstd")
         w.register_schema(1, "std_msgs/msg/Float64MultiArray", "ros2msg", b"float64[] data")
         w.register_channel(1, "/state", "cdr", 1, {})
-        w.add_message(1, 5 * 10**17, b"first", 5 * 10**17)  # a chunk that already holds a message
+        if first:  # a chunk that already holds a message, later than the batch's
+            w.add_message(1, 2 * 10**18, b"first", 2 * 10**18)
         if batched:
+            if len(sizes) >= _BATCH_MIN and len(set(sizes)) == 1:  # the array path, not the loop
+                monkeypatch.setattr(w, "add_message", lambda *a: pytest.fail("add_message called"))
             w.add_messages(1, log_times, datas, publish_times)
         else:
             for lt, d, pt in zip(log_times, datas, publish_times):
@@ -653,6 +657,6 @@ def test_write_raw_batch_records_what_write_raw_to_records_and_refuses_under_a_b
                          for _, c, m in NonSeekingReader(fh).iter_messages()])
     assert read[1] == read[0] and len(read[0]) == 50
     budget = Recording(tmp_path / "budget", "b", {}, budget_bytes=10**8)
-    assert not budget.write_raw_batch(budget.raw_channel("reward", FLOAT64_MULTI_ARRAY), msgs, times, times)
-    assert budget.messages_dropped == 50 and budget.messages_written == 0
+    with pytest.raises(ValueError, match="budget"):  # whose edge falls between two messages
+        budget.write_raw_batch(budget.raw_channel("reward", FLOAT64_MULTI_ARRAY), msgs, times, times)
     budget.close()
