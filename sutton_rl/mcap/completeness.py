@@ -201,33 +201,14 @@ class StepLedger:
         """:meth:`saw_step` for each of ``datas`` (messages of ``topic`` in the order recorded): the same counts.
 
         The recorder's batches: messages of the contract's layout whose keys never go back
-        are counted as arrays; any other batch message by message.
+        are counted as arrays (:meth:`_batch_keys`); any other batch message by message.
         """
-        n = len(datas)
-        size = len(datas[0]) if n else 0
-        if n < 2 or size < 36 or any(len(d) != size for d in datas):
+        keys = self._batch_keys(topic, datas)
+        if keys is None:
             for raw in datas:
                 self.saw_step(topic, raw)
             return
-        rows = np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(n, size)
-        kind = _KIND[topic]
-        trial = rows[:, 20:28].copy().view("<" + kind).ravel()  # the layout of _HEAD
-        step = rows[:, 28:36].copy().view("<" + kind).ravel()
-        count = rows[:, 12:16].copy().view("<u4").ravel()
-        last_trial, last_step = self._last[topic]
-        ok = ((rows[:, :8] == _CDR_ROW).all() and (count >= 2).all() and (trial >= 0).all() and (trial <= 2**53).all()
-              and (step >= 0).all() and (step <= MAX_STEP).all())
-        if ok and kind == "f8":
-            ok = bool((trial == np.floor(trial)).all() and (step == np.floor(step)).all())
-        if ok:
-            trial, step = trial.astype(np.int64), step.astype(np.int64)
-            prev_t = np.concatenate(([last_trial], trial[:-1]))
-            prev_s = np.concatenate(([last_step], step[:-1]))
-            ok = not ((trial < prev_t) | ((trial == prev_t) & (step < prev_s))).any()  # no key goes back
-        if not ok:
-            for raw in datas:
-                self.saw_step(topic, raw)
-            return
+        trial, step = keys
         self._last[topic] = (int(trial[-1]), int(step[-1]))
         seen, epoch = self._seen[topic], self._epoch[topic]
         for t in np.unique(trial).tolist():
@@ -241,6 +222,31 @@ class StepLedger:
             view = np.frombuffer(bits, dtype=np.uint8)
             view[steps] = 1
             del view  # the bytearray must not stay exported: a later step extends it
+
+    def _batch_keys(self, topic: str, datas: list[bytes]) -> tuple[np.ndarray, np.ndarray] | None:
+        """The ``(trial, step)`` keys of a batch as int64 arrays, if :meth:`saw_step` would key every
+        message by its fast path and none goes back (no new epoch); otherwise None."""
+        n = len(datas)
+        size = len(datas[0]) if n else 0
+        if n < 2 or size < 36 or any(len(d) != size for d in datas):
+            return None
+        rows = np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(n, size)
+        kind = _KIND[topic]
+        trial = rows[:, 20:28].copy().view("<" + kind).ravel()  # the layout of _HEAD
+        step = rows[:, 28:36].copy().view("<" + kind).ravel()
+        count = rows[:, 12:16].copy().view("<u4").ravel()
+        if not ((rows[:, :8] == _CDR_ROW).all() and (count >= 2).all() and (trial >= 0).all()
+                and (trial <= 2**53).all() and (step >= 0).all() and (step <= MAX_STEP).all()):
+            return None
+        if kind == "f8" and not ((trial == np.floor(trial)).all() and (step == np.floor(step)).all()):
+            return None
+        trial, step = trial.astype(np.int64), step.astype(np.int64)
+        last_trial, last_step = self._last[topic]
+        prev_t = np.concatenate(([last_trial], trial[:-1]))
+        prev_s = np.concatenate(([last_step], step[:-1]))
+        if ((trial < prev_t) | ((trial == prev_t) & (step < prev_s))).any():
+            return None
+        return trial, step
 
     def saw_key(self, topic: str, trial: int, step: int) -> None:
         """A per-step message of ``topic`` with ``(trial, step)`` was recorded."""
